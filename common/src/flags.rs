@@ -1,0 +1,22 @@
+//! The status bits carried by control and state messages and OR-ed into the `flags`
+//! column of `telemetry.csv`. Controller bits are the low 16, plant bits the high 16.
+
+/// Controller: this control is the safe value (no fresh state sample).
+pub const SAFE_STATE: u32 = 1 << 0;
+/// Controller: u was clipped to ±u-max.
+pub const SATURATED: u32 = 1 << 1;
+/// Controller: the projection acted (ĝ below g-min, a θg update refused, or a θ clipped).
+pub const PROJECTION: u32 = 1 << 2;
+/// Controller: the printed normalisation's sum underflowed (0/0 as printed).
+pub const BASIS_UNDERFLOW: u32 = 1 << 3;
+/// Controller: the law produced a u that is not finite.
+pub const NON_FINITE_CONTROL: u32 = 1 << 4;
+/// Controller: the state sample was rejected (not finite or out of its physical range).
+pub const REJECTED_STATE: u32 = 1 << 5;
+
+/// Plant: no control arrived for this tick in time; the fallback was applied.
+pub const DEADLINE_MISS: u32 = 1 << 16;
+/// Plant: the control was not finite; refused, the fallback was applied.
+pub const CONTROL_REFUSED: u32 = 1 << 17;
+/// Plant: |x1| is beyond the fallen-pendulum limit.
+pub const FALLEN: u32 = 1 << 18;

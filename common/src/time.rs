@@ -1,0 +1,60 @@
+//! Time on the tick grid, and durations as people write them.
+
+/// t_k = k·T in seconds, computed from the integer k (never accumulated).
+pub fn tick_time_s(k: u64, period_ns: u64) -> f64 {
+    (u128::from(k) * u128::from(period_ns)) as f64 / 1e9
+}
+
+/// N = round(D/T): the number of integration steps of a run of `duration_s`.
+pub fn tick_count(duration_s: f64, period_ns: u64) -> u64 {
+    (duration_s * 1e9 / period_ns as f64).round() as u64
+}
+
+/// Why a duration could not be read.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{text:?} is not a duration: write seconds (20, 0.5) or a number with a unit s, m or h (30s, 10m, 1h)")]
+pub struct DurationError {
+    pub text: String,
+}
+
+/// Reads `20`, `0.5`, `30s`, `10m`, `1h` as seconds.
+pub fn parse_duration_s(text: &str) -> Result<f64, DurationError> {
+    let err = || DurationError { text: text.to_string() };
+    let trimmed = text.trim();
+    let (number, scale) = match trimmed.char_indices().last() {
+        Some((i, 's')) => (&trimmed[..i], 1.0),
+        Some((i, 'm')) => (&trimmed[..i], 60.0),
+        Some((i, 'h')) => (&trimmed[..i], 3600.0),
+        _ => (trimmed, 1.0),
+    };
+    let value: f64 = number.trim().parse().map_err(|_| err())?;
+    if !value.is_finite() || value <= 0.0 {
+        return Err(err());
+    }
+    Ok(value * scale)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_time_is_exact_on_the_grid() {
+        assert_eq!(tick_time_s(7600, 1_000_000), 7.6);
+        assert_eq!(tick_time_s(20_000, 1_000_000), 20.0);
+        assert_eq!(tick_count(20.0, 1_000_000), 20_000);
+        assert_eq!(tick_count(0.5, 1_000_000), 500);
+    }
+
+    #[test]
+    fn durations_parse_with_units() {
+        assert_eq!(parse_duration_s("20").unwrap(), 20.0);
+        assert_eq!(parse_duration_s("0.5").unwrap(), 0.5);
+        assert_eq!(parse_duration_s("30s").unwrap(), 30.0);
+        assert_eq!(parse_duration_s("10m").unwrap(), 600.0);
+        assert_eq!(parse_duration_s("1h").unwrap(), 3600.0);
+        assert!(parse_duration_s("-1").is_err());
+        assert!(parse_duration_s("soon").is_err());
+        assert!(parse_duration_s("").is_err());
+    }
+}
