@@ -268,12 +268,20 @@ impl Default for SmcConfig {
 
 /// d(t) acting on x2'.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
-#[serde(tag = "kind", rename_all = "kebab-case", rename_all_fields = "kebab-case", deny_unknown_fields)]
+#[serde(
+    tag = "kind",
+    rename_all = "kebab-case",
+    rename_all_fields = "kebab-case",
+    deny_unknown_fields
+)]
 pub enum DisturbanceConfig {
     #[default]
     None,
     /// d = amplitude·sin(ω·t).
-    Sine { amplitude: f64, angular_frequency_rad_s: f64 },
+    Sine {
+        amplitude: f64,
+        angular_frequency_rad_s: f64,
+    },
     /// d = amplitude for t ≥ start-s.
     Step { amplitude: f64, start_s: f64 },
     /// Gaussian noise through a first-order low-pass: stationary deviation `std`, cut-off in Hz.
@@ -329,6 +337,21 @@ impl Default for LimitsConfig {
             max_angle_rad: PI / 3.0,
             max_rate_rad_s: 20.0,
         }
+    }
+}
+
+impl LimitsConfig {
+    /// A state sample the controller may use: finite and within the physical limits.
+    pub fn accepts(&self, x1: f64, x2: f64) -> bool {
+        x1.is_finite()
+            && x2.is_finite()
+            && x1.abs() <= self.max_angle_rad
+            && x2.abs() <= self.max_rate_rad_s
+    }
+
+    /// The pendulum fell (or the state is not finite).
+    pub fn fallen(&self, x1: f64) -> bool {
+        !(x1.abs() <= self.fallen_angle_rad)
     }
 }
 
@@ -391,7 +414,10 @@ impl std::fmt::Display for Invalid {
 pub enum ConfigError {
     /// The file could not be read.
     #[error("cannot read the configuration file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     /// The text is not TOML, or a key is unknown or has the wrong type.
     #[error("{origin}: {key_hint}{message}")]
     Parse {
@@ -421,24 +447,34 @@ pub fn profile_text(name: &str) -> Result<&'static str, ConfigError> {
         .map(|(_, text)| *text)
         .ok_or_else(|| ConfigError::UnknownProfile {
             name: name.into(),
-            available: PROFILES.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+            available: PROFILES
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", "),
         })
 }
 
 /// Parses one layer (a profile or a user's file): checks every key and type against the
 /// schema, naming the key path on error, and returns it as a TOML table.
 fn parse_layer(origin: &str, text: &str) -> Result<toml::Table, ConfigError> {
-    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Parse {
-        origin: origin.into(),
-        key_hint: "not valid TOML: ".into(),
-        message: e.to_string(),
-    })?;
+    let table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: origin.into(),
+            key_hint: "not valid TOML: ".into(),
+            message: e.to_string(),
+        })?;
     let deserializer = toml::Deserializer::new(text);
     if let Err(e) = serde_path_to_error::deserialize::<_, Config>(deserializer) {
         let path = e.path().to_string();
         return Err(ConfigError::Parse {
             origin: origin.into(),
-            key_hint: if path == "." { String::new() } else { format!("key `{path}`: ") },
+            key_hint: if path == "." {
+                String::new()
+            } else {
+                format!("key `{path}`: ")
+            },
             message: e.into_inner().message().to_string(),
         });
     }
@@ -449,7 +485,9 @@ fn parse_layer(origin: &str, text: &str) -> Result<toml::Table, ConfigError> {
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {
         match (base.get_mut(&key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) if b.get("kind") == o.get("kind") || o.get("kind").is_none() => {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o))
+                if b.get("kind") == o.get("kind") || o.get("kind").is_none() =>
+            {
                 merge(b, o)
             }
             (_, value) => {
@@ -483,7 +521,10 @@ impl ConfigFile {
 impl Config {
     /// The built-in defaults, then the profile (`profile`, else the file's `profile = …`,
     /// else `liu`), then the keys the file names. Not yet validated.
-    pub fn layered(profile: Option<&str>, file: Option<&ConfigFile>) -> Result<Config, ConfigError> {
+    pub fn layered(
+        profile: Option<&str>,
+        file: Option<&ConfigFile>,
+    ) -> Result<Config, ConfigError> {
         let file_table = match file {
             Some(f) => Some(parse_layer(&f.origin, &f.text)?),
             None => None,
@@ -493,24 +534,32 @@ impl Config {
             .and_then(|t| t.get("profile"))
             .and_then(|v| v.as_str())
             .map(str::to_owned);
-        let name = profile.map(str::to_owned).or(file_profile).unwrap_or_else(|| "liu".into());
-        let profile_table = parse_layer(&format!("built-in profile {name:?}"), profile_text(&name)?)?;
+        let name = profile
+            .map(str::to_owned)
+            .or(file_profile)
+            .unwrap_or_else(|| "liu".into());
+        let profile_table =
+            parse_layer(&format!("built-in profile {name:?}"), profile_text(&name)?)?;
 
-        let mut table = toml::Table::try_from(Config::default()).map_err(|e| ConfigError::Parse {
-            origin: "built-in defaults".into(),
-            key_hint: String::new(),
-            message: e.to_string(),
-        })?;
+        let mut table =
+            toml::Table::try_from(Config::default()).map_err(|e| ConfigError::Parse {
+                origin: "built-in defaults".into(),
+                key_hint: String::new(),
+                message: e.to_string(),
+            })?;
         merge(&mut table, profile_table);
         if let Some(t) = file_table {
             merge(&mut table, t);
         }
         table.insert("profile".into(), toml::Value::String(name));
-        let config: Config = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| ConfigError::Parse {
-            origin: "merged configuration".into(),
-            key_hint: String::new(),
-            message: e.to_string(),
-        })?;
+        let config: Config =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    origin: "merged configuration".into(),
+                    key_hint: String::new(),
+                    message: e.to_string(),
+                })?;
         Ok(config)
     }
 
@@ -546,7 +595,8 @@ impl Config {
 
     /// The configuration as TOML text, complete.
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).unwrap_or_else(|e| format!("# could not write the configuration as TOML: {e}\n"))
+        toml::to_string(self)
+            .unwrap_or_else(|e| format!("# could not write the configuration as TOML: {e}\n"))
     }
 
     /// The period in seconds.
@@ -587,7 +637,10 @@ impl Config {
             t.control_deadline_ns > 0 && t.control_deadline_ns <= t.period_ns,
             "timing.control-deadline-ns",
             t.control_deadline_ns.to_string(),
-            &format!("> 0 and at most the period, timing.period-ns = {}", t.period_ns),
+            &format!(
+                "> 0 and at most the period, timing.period-ns = {}",
+                t.period_ns
+            ),
         );
         check(
             t.watchdog_ns > t.period_ns,
@@ -595,12 +648,32 @@ impl Config {
             t.watchdog_ns.to_string(),
             &format!("longer than the period, timing.period-ns = {}", t.period_ns),
         );
-        check(t.delay_ticks <= 1, "timing.delay-ticks", t.delay_ticks.to_string(), "0 or 1");
-        check(t.startup_timeout_ms > 0, "timing.startup-timeout-ms", t.startup_timeout_ms.to_string(), "> 0");
-        check(t.lockstep_timeout_ms > 0, "timing.lockstep-timeout-ms", t.lockstep_timeout_ms.to_string(), "> 0");
+        check(
+            t.delay_ticks <= 1,
+            "timing.delay-ticks",
+            t.delay_ticks.to_string(),
+            "0 or 1",
+        );
+        check(
+            t.startup_timeout_ms > 0,
+            "timing.startup-timeout-ms",
+            t.startup_timeout_ms.to_string(),
+            "> 0",
+        );
+        check(
+            t.lockstep_timeout_ms > 0,
+            "timing.lockstep-timeout-ms",
+            t.lockstep_timeout_ms.to_string(),
+            "> 0",
+        );
 
         let rf = &self.reference;
-        check(rf.amplitude_rad.is_finite(), "reference.amplitude-rad", rf.amplitude_rad.to_string(), "a finite number");
+        check(
+            rf.amplitude_rad.is_finite(),
+            "reference.amplitude-rad",
+            rf.amplitude_rad.to_string(),
+            "a finite number",
+        );
         check(
             non_negative(rf.angular_frequency_rad_s),
             "reference.angular-frequency-rad-s",
@@ -609,17 +682,61 @@ impl Config {
         );
 
         let c = &self.controller;
-        check(positive(c.k1), "controller.k1", c.k1.to_string(), "a finite number > 0");
-        check(c.safe_u.is_finite(), "controller.safe-u", c.safe_u.to_string(), "a finite number");
+        check(
+            positive(c.k1),
+            "controller.k1",
+            c.k1.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            c.safe_u.is_finite(),
+            "controller.safe-u",
+            c.safe_u.to_string(),
+            "a finite number",
+        );
         let a = &c.afsmc;
-        for (key, v) in [("controller.afsmc.r1", a.r1), ("controller.afsmc.r2", a.r2), ("controller.afsmc.r3", a.r3)] {
-            check(non_negative(v), key, v.to_string(), "an adaptation rate: a finite number >= 0");
+        for (key, v) in [
+            ("controller.afsmc.r1", a.r1),
+            ("controller.afsmc.r2", a.r2),
+            ("controller.afsmc.r3", a.r3),
+        ] {
+            check(
+                non_negative(v),
+                key,
+                v.to_string(),
+                "an adaptation rate: a finite number >= 0",
+            );
         }
-        check(a.theta_init.is_finite(), "controller.afsmc.theta-init", a.theta_init.to_string(), "a finite number");
-        check(non_negative(a.offset), "controller.afsmc.offset", a.offset.to_string(), "a finite number >= 0 (0.001 in the book, 0 for none)");
-        check(positive(a.g_min), "controller.afsmc.g-min", a.g_min.to_string(), "a finite number > 0");
-        check(positive(a.theta_max), "controller.afsmc.theta-max", a.theta_max.to_string(), "a finite number > 0");
-        check(positive(a.u_max), "controller.afsmc.u-max", a.u_max.to_string(), "a finite number > 0");
+        check(
+            a.theta_init.is_finite(),
+            "controller.afsmc.theta-init",
+            a.theta_init.to_string(),
+            "a finite number",
+        );
+        check(
+            non_negative(a.offset),
+            "controller.afsmc.offset",
+            a.offset.to_string(),
+            "a finite number >= 0 (0.001 in the book, 0 for none)",
+        );
+        check(
+            positive(a.g_min),
+            "controller.afsmc.g-min",
+            a.g_min.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(a.theta_max),
+            "controller.afsmc.theta-max",
+            a.theta_max.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(a.u_max),
+            "controller.afsmc.u-max",
+            a.u_max.to_string(),
+            "a finite number > 0",
+        );
         check(
             !a.projection || a.theta_init.abs() <= a.theta_max,
             "controller.afsmc.theta-init",
@@ -627,8 +744,18 @@ impl Config {
             &format!("within ±theta-max ({}) when projection is on", a.theta_max),
         );
         let s = &c.smc;
-        check(positive(s.eta), "controller.smc.eta", s.eta.to_string(), "a finite number > 0");
-        check(positive(s.boundary_layer), "controller.smc.boundary-layer", s.boundary_layer.to_string(), "a finite number > 0");
+        check(
+            positive(s.eta),
+            "controller.smc.eta",
+            s.eta.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(s.boundary_layer),
+            "controller.smc.boundary-layer",
+            s.boundary_layer.to_string(),
+            "a finite number > 0",
+        );
         check_model(&mut check, "controller.smc.nominal-model", &s.nominal_model);
 
         let p = &self.plant;
@@ -638,22 +765,38 @@ impl Config {
             p.initial_angle_rad.is_finite() && p.initial_angle_rad.abs() < l.max_angle_rad,
             "plant.initial-angle-rad",
             p.initial_angle_rad.to_string(),
-            &format!("a finite angle within ±limits.max-angle-rad ({})", l.max_angle_rad),
+            &format!(
+                "a finite angle within ±limits.max-angle-rad ({})",
+                l.max_angle_rad
+            ),
         );
         check(
             p.initial_rate_rad_s.is_finite() && p.initial_rate_rad_s.abs() < l.max_rate_rad_s,
             "plant.initial-rate-rad-s",
             p.initial_rate_rad_s.to_string(),
-            &format!("a finite rate within ±limits.max-rate-rad-s ({})", l.max_rate_rad_s),
+            &format!(
+                "a finite rate within ±limits.max-rate-rad-s ({})",
+                l.max_rate_rad_s
+            ),
         );
-        check((1..=1000).contains(&p.rk4_substeps), "plant.rk4-substeps", p.rk4_substeps.to_string(), "from 1 to 1000");
+        check(
+            (1..=1000).contains(&p.rk4_substeps),
+            "plant.rk4-substeps",
+            p.rk4_substeps.to_string(),
+            "from 1 to 1000",
+        );
         match p.disturbance {
             DisturbanceConfig::None => {}
             DisturbanceConfig::Sine {
                 amplitude,
                 angular_frequency_rad_s,
             } => {
-                check(amplitude.is_finite(), "plant.disturbance.amplitude", amplitude.to_string(), "a finite number");
+                check(
+                    amplitude.is_finite(),
+                    "plant.disturbance.amplitude",
+                    amplitude.to_string(),
+                    "a finite number",
+                );
                 check(
                     non_negative(angular_frequency_rad_s),
                     "plant.disturbance.angular-frequency-rad-s",
@@ -662,11 +805,26 @@ impl Config {
                 );
             }
             DisturbanceConfig::Step { amplitude, start_s } => {
-                check(amplitude.is_finite(), "plant.disturbance.amplitude", amplitude.to_string(), "a finite number");
-                check(non_negative(start_s), "plant.disturbance.start-s", start_s.to_string(), "a finite time >= 0");
+                check(
+                    amplitude.is_finite(),
+                    "plant.disturbance.amplitude",
+                    amplitude.to_string(),
+                    "a finite number",
+                );
+                check(
+                    non_negative(start_s),
+                    "plant.disturbance.start-s",
+                    start_s.to_string(),
+                    "a finite time >= 0",
+                );
             }
             DisturbanceConfig::Noise { std, cutoff_hz } => {
-                check(non_negative(std), "plant.disturbance.std", std.to_string(), "a finite number >= 0");
+                check(
+                    non_negative(std),
+                    "plant.disturbance.std",
+                    std.to_string(),
+                    "a finite number >= 0",
+                );
                 let nyquist = 0.5e9 / t.period_ns as f64;
                 check(
                     positive(cutoff_hz) && cutoff_hz <= nyquist,
@@ -677,8 +835,18 @@ impl Config {
             }
         }
         let n = &p.sensor_noise;
-        check(non_negative(n.angle_std_rad), "plant.sensor-noise.angle-std-rad", n.angle_std_rad.to_string(), "a finite number >= 0");
-        check(non_negative(n.rate_std_rad_s), "plant.sensor-noise.rate-std-rad-s", n.rate_std_rad_s.to_string(), "a finite number >= 0");
+        check(
+            non_negative(n.angle_std_rad),
+            "plant.sensor-noise.angle-std-rad",
+            n.angle_std_rad.to_string(),
+            "a finite number >= 0",
+        );
+        check(
+            non_negative(n.rate_std_rad_s),
+            "plant.sensor-noise.rate-std-rad-s",
+            n.rate_std_rad_s.to_string(),
+            "a finite number >= 0",
+        );
 
         check(
             positive(l.fallen_angle_rad) && l.fallen_angle_rad < PI,
@@ -692,14 +860,24 @@ impl Config {
             l.max_angle_rad.to_string(),
             "an angle > 0 and < π",
         );
-        check(positive(l.max_rate_rad_s), "limits.max-rate-rad-s", l.max_rate_rad_s.to_string(), "a finite rate > 0");
+        check(
+            positive(l.max_rate_rad_s),
+            "limits.max-rate-rad-s",
+            l.max_rate_rad_s.to_string(),
+            "a finite rate > 0",
+        );
 
         for (key, spec, inputs) in [
             ("fuzzy.state-basis", &self.fuzzy.state_basis, 2),
             ("fuzzy.switching-basis", &self.fuzzy.switching_basis, 1),
         ] {
             if let Err(e) = FuzzyBasis::compile(spec, inputs) {
-                check(false, &format!("{key}.{}", e.at), "(see message)".into(), &e.message);
+                check(
+                    false,
+                    &format!("{key}.{}", e.at),
+                    "(see message)".into(),
+                    &e.message,
+                );
             }
         }
         check(
@@ -729,7 +907,12 @@ fn check_model(check: &mut impl FnMut(bool, &str, String, &str), prefix: &str, m
         ("cart-mass-kg", m.cart_mass_kg),
         ("half-length-m", m.half_length_m),
     ] {
-        check(v.is_finite() && v > 0.0, &format!("{prefix}.{name}"), v.to_string(), "a finite number > 0");
+        check(
+            v.is_finite() && v > 0.0,
+            &format!("{prefix}.{name}"),
+            v.to_string(),
+            "a finite number > 0",
+        );
     }
 }
 
@@ -766,7 +949,11 @@ mod tests {
 
     #[test]
     fn the_file_names_its_profile_and_overrides_keys() {
-        let c = Config::layered(None, Some(&file("profile = \"paper\"\n[controller]\nk1 = 7.0\n"))).unwrap();
+        let c = Config::layered(
+            None,
+            Some(&file("profile = \"paper\"\n[controller]\nk1 = 7.0\n")),
+        )
+        .unwrap();
         assert_eq!(c.profile, "paper");
         assert_eq!(c.controller.k1, 7.0);
         assert_eq!(c.controller.afsmc.r1, 5.0);
@@ -796,9 +983,15 @@ mod tests {
         c.timing.control_deadline_ns = 2_000_000;
         let m = c.validate().unwrap_err().to_string();
         assert!(m.contains("controller.afsmc.r1") && m.contains("-1"), "{m}");
-        assert!(m.contains("timing.control-deadline-ns") && m.contains("2000000"), "{m}");
+        assert!(
+            m.contains("timing.control-deadline-ns") && m.contains("2000000"),
+            "{m}"
+        );
         let mut c = Config::default();
-        c.fuzzy.state_basis.inputs[1].terms[0].membership = crate::fuzzy::Membership::Gaussian { center: 0.0, width: 0.0 };
+        c.fuzzy.state_basis.inputs[1].terms[0].membership = crate::fuzzy::Membership::Gaussian {
+            center: 0.0,
+            width: 0.0,
+        };
         let m = c.validate().unwrap_err().to_string();
         assert!(m.contains("fuzzy.state-basis.inputs[1].terms[0]"), "{m}");
     }
@@ -816,7 +1009,9 @@ mod tests {
     fn changing_the_disturbance_kind_replaces_its_table() {
         let c = Config::layered(
             None,
-            Some(&file("[plant.disturbance]\nkind = \"step\"\namplitude = 1.0\nstart-s = 2.0\n")),
+            Some(&file(
+                "[plant.disturbance]\nkind = \"step\"\namplitude = 1.0\nstart-s = 2.0\n",
+            )),
         )
         .unwrap();
         assert_eq!(

@@ -23,7 +23,12 @@ const SUM_UNDERFLOW: f64 = 1e-300;
 
 /// One membership function μ(x) ∈ [0, 1].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "shape", rename_all = "kebab-case", rename_all_fields = "kebab-case", deny_unknown_fields)]
+#[serde(
+    tag = "shape",
+    rename_all = "kebab-case",
+    rename_all_fields = "kebab-case",
+    deny_unknown_fields
+)]
 pub enum Membership {
     /// μ = exp(−((x − center)/width)²), the paper's Gaussian (eq. 32).
     Gaussian { center: f64, width: f64 },
@@ -32,7 +37,12 @@ pub enum Membership {
     /// 0 at `left` and `right`, 1 at `peak`, linear between.
     Triangular { left: f64, peak: f64, right: f64 },
     /// 0 at `left` and `right`, 1 on [`left-top`, `right-top`], linear between.
-    Trapezoidal { left: f64, left_top: f64, right_top: f64, right: f64 },
+    Trapezoidal {
+        left: f64,
+        left_top: f64,
+        right_top: f64,
+        right: f64,
+    },
 }
 
 /// ln(1 + e^z) without overflow.
@@ -108,8 +118,10 @@ impl Membership {
                 }
             }
             Membership::Triangular { left, peak, right } => {
-                if !finite(&[left, peak, right]) || !(left < peak && peak < right) {
-                    return Err(format!("a triangle needs finite left < peak < right (got {left}, {peak}, {right})"));
+                if !(finite(&[left, peak, right]) && left < peak && peak < right) {
+                    return Err(format!(
+                        "a triangle needs finite left < peak < right (got {left}, {peak}, {right})"
+                    ));
                 }
             }
             Membership::Trapezoidal {
@@ -118,9 +130,8 @@ impl Membership {
                 right_top,
                 right,
             } => {
-                if !finite(&[left, left_top, right_top, right])
-                    || !(left < left_top && left_top <= right_top && right_top < right)
-                {
+                let ordered = left < left_top && left_top <= right_top && right_top < right;
+                if !(finite(&[left, left_top, right_top, right]) && ordered) {
                     return Err(format!(
                         "a trapezoid needs finite left < left-top <= right-top < right (got {left}, {left_top}, {right_top}, {right})"
                     ));
@@ -220,10 +231,16 @@ impl FuzzyBasis {
         if spec.inputs.len() != inputs {
             return Err(err(
                 "inputs".into(),
-                format!("has {} input variables; this basis takes exactly {inputs}", spec.inputs.len()),
+                format!(
+                    "has {} input variables; this basis takes exactly {inputs}",
+                    spec.inputs.len()
+                ),
             ));
         }
-        let placeholder = Membership::Gaussian { center: 0.0, width: 1.0 };
+        let placeholder = Membership::Gaussian {
+            center: 0.0,
+            width: 1.0,
+        };
         let mut basis = FuzzyBasis {
             inputs,
             terms: [0; MAX_INPUTS],
@@ -245,7 +262,10 @@ impl FuzzyBasis {
                 if input.terms[..t].iter().any(|o| o.name == term.name) {
                     return Err(err(
                         format!("inputs[{v}].terms[{t}].name"),
-                        format!("term name {:?} is used twice in input {:?}", term.name, input.name),
+                        format!(
+                            "term name {:?} is used twice in input {:?}",
+                            term.name, input.name
+                        ),
                     ));
                 }
                 basis.memberships[v][t] = term.membership;
@@ -262,7 +282,10 @@ impl FuzzyBasis {
                 }
                 let count: usize = basis.terms[..inputs].iter().product();
                 if count > MAX_RULES {
-                    return Err(err("rules".into(), format!("the grid has {count} rules; at most {MAX_RULES} allowed")));
+                    return Err(err(
+                        "rules".into(),
+                        format!("the grid has {count} rules; at most {MAX_RULES} allowed"),
+                    ));
                 }
                 for r in 0..count {
                     let mut rest = r;
@@ -275,24 +298,39 @@ impl FuzzyBasis {
             }
             Rules::List(list) => {
                 if list.is_empty() || list.len() > MAX_RULES {
-                    return Err(err("rules".into(), format!("has {} rules; allowed 1 to {MAX_RULES}", list.len())));
+                    return Err(err(
+                        "rules".into(),
+                        format!("has {} rules; allowed 1 to {MAX_RULES}", list.len()),
+                    ));
                 }
                 for (r, rule) in list.iter().enumerate() {
                     if rule.len() != inputs {
                         return Err(err(
                             format!("rules[{r}]"),
-                            format!("names {} terms; each rule names one term per input ({inputs})", rule.len()),
+                            format!(
+                                "names {} terms; each rule names one term per input ({inputs})",
+                                rule.len()
+                            ),
                         ));
                     }
                     for (v, name) in rule.iter().enumerate() {
                         let input = &spec.inputs[v];
-                        let t = input.terms.iter().position(|t| &t.name == name).ok_or_else(|| {
-                            let known: Vec<&str> = input.terms.iter().map(|t| t.name.as_str()).collect();
-                            err(
-                                format!("rules[{r}][{v}]"),
-                                format!("term {name:?} is not a term of input {:?} (terms: {})", input.name, known.join(", ")),
-                            )
-                        })?;
+                        let t = input
+                            .terms
+                            .iter()
+                            .position(|t| &t.name == name)
+                            .ok_or_else(|| {
+                                let known: Vec<&str> =
+                                    input.terms.iter().map(|t| t.name.as_str()).collect();
+                                err(
+                                    format!("rules[{r}][{v}]"),
+                                    format!(
+                                        "term {name:?} is not a term of input {:?} (terms: {})",
+                                        input.name,
+                                        known.join(", ")
+                                    ),
+                                )
+                            })?;
                         basis.antecedents[r][v] = t as u8;
                     }
                 }
@@ -308,7 +346,12 @@ impl FuzzyBasis {
     }
 
     /// Evaluates the normalised basis at `x` into `out` (entries past the rule count are zeroed).
-    pub fn evaluate(&self, x: &[f64; MAX_INPUTS], normalisation: Normalisation, out: &mut Basis) -> BasisEval {
+    pub fn evaluate(
+        &self,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+    ) -> BasisEval {
         let mut mu = [[0.0; MAX_TERMS]; MAX_INPUTS];
         for v in 0..self.inputs {
             for t in 0..self.terms[v] {
@@ -411,7 +454,10 @@ pub fn paper_switching_basis(rising_pb: bool) -> BasisSpec {
             terms: vec![
                 Term {
                     name: "NB".into(),
-                    membership: Membership::Sigmoid { center: -3.0, slope: -5.0 },
+                    membership: Membership::Sigmoid {
+                        center: -3.0,
+                        slope: -5.0,
+                    },
                 },
                 gaussian_term("ZO", 0.0, 1.0),
                 Term {
@@ -423,7 +469,11 @@ pub fn paper_switching_basis(rising_pb: bool) -> BasisSpec {
                 },
             ],
         }],
-        rules: Rules::List(vec![vec!["NB".into()], vec!["ZO".into()], vec!["PB".into()]]),
+        rules: Rules::List(vec![
+            vec!["NB".into()],
+            vec!["ZO".into()],
+            vec!["PB".into()],
+        ]),
     }
 }
 
@@ -452,12 +502,18 @@ mod tests {
     fn xi_at_origin_matches_hand_computation() {
         // At x = 0 the memberships on each axis are e^-16, e^-4, 1, e^-4, e^-16
         // (centers ±π/12 are two widths away, ±π/6 four).
-        let m = [(-16.0f64).exp(), (-4.0f64).exp(), 1.0, (-4.0f64).exp(), (-16.0f64).exp()];
+        let m = [
+            (-16.0f64).exp(),
+            (-4.0f64).exp(),
+            1.0,
+            (-4.0f64).exp(),
+            (-16.0f64).exp(),
+        ];
         let total: f64 = m.iter().sum::<f64>().powi(2);
         let mut out = Basis::zeros();
         xi().evaluate(&[0.0, 0.0], Normalisation::Exact, &mut out);
         assert!((out[12] - 1.0 / total).abs() < 1e-15);
-        assert!((out[5 * 1 + 3] - m[1] * m[3] / total).abs() < 1e-15);
+        assert!((out[5 + 3] - m[1] * m[3] / total).abs() < 1e-15);
         assert!((out.sum() - 1.0).abs() < 1e-14);
     }
 
@@ -522,7 +578,10 @@ mod tests {
     #[test]
     fn bad_rule_bases_are_refused() {
         let mut spec = paper_state_basis();
-        spec.inputs[0].terms[1].membership = Membership::Gaussian { center: 0.0, width: 0.0 };
+        spec.inputs[0].terms[1].membership = Membership::Gaussian {
+            center: 0.0,
+            width: 0.0,
+        };
         let e = FuzzyBasis::compile(&spec, 2).unwrap_err();
         assert!(e.at.contains("inputs[0].terms[1]"), "{e}");
         let mut spec = paper_switching_basis(false);
@@ -537,11 +596,20 @@ mod tests {
 
     #[test]
     fn triangular_and_trapezoidal_shapes() {
-        let tri = Membership::Triangular { left: 0.0, peak: 1.0, right: 3.0 };
+        let tri = Membership::Triangular {
+            left: 0.0,
+            peak: 1.0,
+            right: 3.0,
+        };
         assert_eq!(tri.value(0.5), 0.5);
         assert_eq!(tri.value(2.0), 0.5);
         assert_eq!(tri.value(4.0), 0.0);
-        let trap = Membership::Trapezoidal { left: 0.0, left_top: 1.0, right_top: 2.0, right: 4.0 };
+        let trap = Membership::Trapezoidal {
+            left: 0.0,
+            left_top: 1.0,
+            right_top: 2.0,
+            right: 4.0,
+        };
         assert_eq!(trap.value(1.5), 1.0);
         assert_eq!(trap.value(3.0), 0.5);
         assert_eq!(trap.value(-1.0), 0.0);

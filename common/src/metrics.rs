@@ -72,7 +72,11 @@ pub fn power_share_above(signal: &[f64], sample_rate_hz: f64, cutoff_hz: f64) ->
     let (mut above, mut total) = (0.0, 0.0);
     for (m, x) in buffer.iter().enumerate().take(n / 2 + 1).skip(1) {
         // One-sided power: doubled except at the Nyquist bin of an even length.
-        let p = if 2 * m == n { x.norm_sqr() } else { 2.0 * x.norm_sqr() };
+        let p = if 2 * m == n {
+            x.norm_sqr()
+        } else {
+            2.0 * x.norm_sqr()
+        };
         total += p;
         if m as f64 * sample_rate_hz / n as f64 > cutoff_hz {
             above += p;
@@ -89,7 +93,11 @@ impl TrackingMetrics {
     /// All of SPEC.md's tracking metrics of one run.
     pub fn compute(s: &TrackingSamples) -> Self {
         let first_after_2s = crate::time::tick_count(2.0, s.period_ns) as usize;
-        let tail = |v: &[f64]| -> Vec<f64> { v.get(first_after_2s..).map(<[f64]>::to_vec).unwrap_or_default() };
+        let tail = |v: &[f64]| -> Vec<f64> {
+            v.get(first_after_2s..)
+                .map(<[f64]>::to_vec)
+                .unwrap_or_default()
+        };
         let e_tail = tail(s.e);
         let u_tail = tail(s.u_applied);
         let fold = |v: &[f64], init: f64, f: fn(f64, f64) -> f64| -> Option<f64> {
@@ -162,8 +170,12 @@ mod tests {
     #[test]
     fn power_share_separates_slow_from_fast() {
         let n = 18_001;
-        let slow: Vec<f64> = (0..n).map(|k| (2.0 * std::f64::consts::PI * 1.0 * k as f64 / 1000.0).sin()).collect();
-        let fast: Vec<f64> = (0..n).map(|k| if k % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let slow: Vec<f64> = (0..n)
+            .map(|k| (2.0 * std::f64::consts::PI * 1.0 * k as f64 / 1000.0).sin())
+            .collect();
+        let fast: Vec<f64> = (0..n)
+            .map(|k| if k % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
         assert!(power_share_above(&slow, 1000.0, 50.0).unwrap() < 1e-6);
         assert!(power_share_above(&fast, 1000.0, 50.0).unwrap() > 0.999);
     }
@@ -172,7 +184,9 @@ mod tests {
     fn total_variation_per_second() {
         // u alternates ±1 after 2 s: |Δu| = 2 per tick, 2000 per second.
         let n = 3001;
-        let u: Vec<f64> = (0..n).map(|k| if k % 2 == 0 { 1.0 } else { -1.0 }).collect();
+        let u: Vec<f64> = (0..n)
+            .map(|k| if k % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
         let m = TrackingMetrics::compute(&TrackingSamples {
             period_ns: 1_000_000,
             e: &u,

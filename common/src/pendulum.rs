@@ -42,7 +42,9 @@ impl PendulumParams {
         let (sin, cos) = x1.sin_cos();
         let total = self.cart_mass_kg + self.pole_mass_kg;
         let s = self.half_length_m * (4.0 / 3.0 - self.pole_mass_kg * cos * cos / total);
-        let f = (self.gravity_m_s2 * sin - self.pole_mass_kg * self.half_length_m * x2 * x2 * cos * sin / total) / s;
+        let f = (self.gravity_m_s2 * sin
+            - self.pole_mass_kg * self.half_length_m * x2 * x2 * cos * sin / total)
+            / s;
         let g = (cos / total) / s;
         (f, g)
     }
@@ -67,7 +69,9 @@ impl Disturbance {
     fn new(config: DisturbanceConfig, period_ns: u64, seed: u64) -> Self {
         let period_s = period_ns as f64 / 1e9;
         let noise_pole = match config {
-            DisturbanceConfig::Noise { cutoff_hz, .. } => (-2.0 * std::f64::consts::PI * cutoff_hz * period_s).exp(),
+            DisturbanceConfig::Noise { cutoff_hz, .. } => {
+                (-2.0 * std::f64::consts::PI * cutoff_hz * period_s).exp()
+            }
             _ => 0.0,
         };
         Self {
@@ -277,7 +281,11 @@ impl Actuation {
             due
         };
         let applied = match due {
-            Some(u) if u.is_finite() => Applied { u, missed: false, refused: false },
+            Some(u) if u.is_finite() => Applied {
+                u,
+                missed: false,
+                refused: false,
+            },
             Some(_) => Applied {
                 u: self.fallback_u(),
                 missed: false,
@@ -367,12 +375,17 @@ mod tests {
 
     #[test]
     fn seeded_noise_is_reproducible() {
-        let mut config = PlantConfig::default();
-        config.sensor_noise = SensorNoiseConfig {
-            angle_std_rad: 1e-4,
-            rate_std_rad_s: 1e-4,
+        let config = PlantConfig {
+            sensor_noise: SensorNoiseConfig {
+                angle_std_rad: 1e-4,
+                rate_std_rad_s: 1e-4,
+            },
+            disturbance: DisturbanceConfig::Noise {
+                std: 0.5,
+                cutoff_hz: 20.0,
+            },
+            ..PlantConfig::default()
         };
-        config.disturbance = DisturbanceConfig::Noise { std: 0.5, cutoff_hz: 20.0 };
         let run = |seed| {
             let mut p = PendulumPlant::new(&config, 1_000_000, seed);
             (0..10)

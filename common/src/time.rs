@@ -19,7 +19,9 @@ pub struct DurationError {
 
 /// Reads `20`, `0.5`, `30s`, `10m`, `1h` as seconds.
 pub fn parse_duration_s(text: &str) -> Result<f64, DurationError> {
-    let err = || DurationError { text: text.to_string() };
+    let err = || DurationError {
+        text: text.to_string(),
+    };
     let trimmed = text.trim();
     let (number, scale) = match trimmed.char_indices().last() {
         Some((i, 's')) => (&trimmed[..i], 1.0),

@@ -1,0 +1,417 @@
+//! The control laws as pure, allocation-free step functions: the AFSMC (eqs. 7, 10,
+//! 15–17) and the classical SMC baselines of SPEC.md.
+
+use afsmc_common::config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
+use afsmc_common::flags;
+use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation};
+use afsmc_common::{PendulumParams, Reference};
+
+/// The state a controller sees at one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    /// Tick index (the sample's sequence number).
+    pub k: u64,
+    /// t_k (s).
+    pub t: f64,
+    /// Measured angle (rad) and rate (rad/s).
+    pub x1: f64,
+    pub x2: f64,
+}
+
+/// What a controller computed at one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControlOutput {
+    /// The control published (after saturation).
+    pub u: f64,
+    pub xd: f64,
+    /// e = xd − x1 on the observed state.
+    pub e: f64,
+    /// s = −(k1·e + ė), eq. (7).
+    pub s: f64,
+    /// f̂, the raw ĝ (before the projection's max) and ĥ; for the SMC, the nominal f and g
+    /// it inverts and its switching term.
+    pub f_hat: f64,
+    pub g_hat: f64,
+    pub h_hat: f64,
+    /// Bits of [`afsmc_common::flags`].
+    pub flags: u32,
+}
+
+/// A control law stepped once per answered sample.
+pub trait Controller {
+    /// Computes u_k from the observation and advances the internal state one period.
+    fn step(&mut self, obs: &Observation) -> ControlOutput;
+}
+
+/// Surface quantities shared by every law.
+#[derive(Clone, Copy, Debug)]
+struct Surface {
+    xd: f64,
+    xd_ddot: f64,
+    e: f64,
+    e_dot: f64,
+    s: f64,
+}
+
+fn sliding_surface(reference: &Reference, k1: f64, obs: &Observation) -> Surface {
+    let r = reference.at(obs.t);
+    let e = r.xd - obs.x1;
+    let e_dot = r.xd_dot - obs.x2;
+    Surface {
+        xd: r.xd,
+        xd_ddot: r.xd_ddot,
+        e,
+        e_dot,
+        s: -(k1 * e + e_dot),
+    }
+}
+
+/// Why a controller could not be built from a configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// A rule base does not compile (validation should have caught it).
+    #[error("fuzzy.{basis}: {source}")]
+    Basis {
+        basis: &'static str,
+        #[source]
+        source: BasisError,
+    },
+}
+
+/// The adaptive fuzzy sliding mode controller.
+#[derive(Clone, Debug)]
+pub struct Afsmc {
+    reference: Reference,
+    k1: f64,
+    period_s: f64,
+    gains: AfsmcConfig,
+    normalisation: Normalisation,
+    fuzzy_basis: FuzzyBasis,
+    switching_basis: FuzzyBasis,
+    theta_f: Basis,
+    theta_g: Basis,
+    theta_h: Basis,
+    xi: Basis,
+    phi: Basis,
+}
+
+impl Afsmc {
+    /// An AFSMC with every θ at `theta-init`.
+    pub fn new(config: &Config) -> Result<Self, BuildError> {
+        let gains = config.controller.afsmc.clone();
+        let fuzzy_basis = FuzzyBasis::compile(&config.fuzzy.state_basis, 2).map_err(|source| {
+            BuildError::Basis {
+                basis: "state-basis",
+                source,
+            }
+        })?;
+        let switching_basis =
+            FuzzyBasis::compile(&config.fuzzy.switching_basis, 1).map_err(|source| {
+                BuildError::Basis {
+                    basis: "switching-basis",
+                    source,
+                }
+            })?;
+        let init = |rules: usize| {
+            let mut v = Basis::zeros();
+            v.rows_mut(0, rules).fill(gains.theta_init);
+            v
+        };
+        Ok(Self {
+            reference: config.reference,
+            k1: config.controller.k1,
+            period_s: config.period_s(),
+            normalisation: if gains.offset > 0.0 {
+                Normalisation::Offset(gains.offset)
+            } else {
+                Normalisation::Exact
+            },
+            theta_f: init(fuzzy_basis.rules()),
+            theta_g: init(fuzzy_basis.rules()),
+            theta_h: init(switching_basis.rules()),
+            fuzzy_basis,
+            switching_basis,
+            gains,
+            xi: Basis::zeros(),
+            phi: Basis::zeros(),
+        })
+    }
+
+    /// θf, θg, θh (only the first `rules` entries of each are used).
+    pub fn parameters(&self) -> (&Basis, &Basis, &Basis) {
+        (&self.theta_f, &self.theta_g, &self.theta_h)
+    }
+
+    /// Replaces θf, θg, θh (a checkpoint being restored).
+    pub fn set_parameters(&mut self, theta_f: Basis, theta_g: Basis, theta_h: Basis) {
+        self.theta_f = theta_f;
+        self.theta_g = theta_g;
+        self.theta_h = theta_h;
+    }
+
+    fn clip_theta(theta: &mut Basis, max: f64) -> bool {
+        let mut clipped = false;
+        for v in theta.iter_mut() {
+            if v.abs() > max {
+                *v = v.clamp(-max, max);
+                clipped = true;
+            }
+        }
+        clipped
+    }
+}
+
+impl Controller for Afsmc {
+    /// Eq. (10) with θ_k, then θ_{k+1} = θ_k + T·θ' by eqs. (15)–(17) (forward Euler).
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        let g = &self.gains;
+        let sf = sliding_surface(&self.reference, self.k1, obs);
+        let mut flag_bits = 0;
+
+        let xi_eval =
+            self.fuzzy_basis
+                .evaluate(&[obs.x1, obs.x2], self.normalisation, &mut self.xi);
+        let phi_eval =
+            self.switching_basis
+                .evaluate(&[sf.s, 0.0], self.normalisation, &mut self.phi);
+        if xi_eval.underflow || phi_eval.underflow {
+            flag_bits |= flags::BASIS_UNDERFLOW;
+        }
+        let offset = if g.offset > 0.0 { g.offset } else { 0.0 };
+        let f_hat = self.theta_f.dot(&self.xi);
+        let g_hat = self.theta_g.dot(&self.xi) + offset;
+        let h_hat = self.theta_h.dot(&self.phi);
+
+        let g_used = if g.projection && g_hat < g.g_min {
+            flag_bits |= flags::PROJECTION;
+            g.g_min
+        } else {
+            g_hat
+        };
+        let mut u = (self.k1 * sf.e_dot + sf.xd_ddot - h_hat - f_hat) / g_used;
+        if g.saturation && u.abs() > g.u_max {
+            u = u.clamp(-g.u_max, g.u_max);
+            flag_bits |= flags::SATURATED;
+        }
+        if !u.is_finite() {
+            flag_bits |= flags::NON_FINITE_CONTROL;
+        }
+
+        // Adaptive laws (15)–(17), one Euler step of the period, with the u published.
+        let t = self.period_s;
+        self.theta_f.axpy(t * g.r1 * sf.s, &self.xi, 1.0);
+        let theta_g_step = t * g.r2 * sf.s * u;
+        if g.projection {
+            // A θg update that would lower ĝ below g-min at the current ξ is not applied.
+            let delta_g_hat = theta_g_step * self.xi.dot(&self.xi);
+            if delta_g_hat < 0.0 && g_hat + delta_g_hat < g.g_min {
+                flag_bits |= flags::PROJECTION;
+            } else {
+                self.theta_g.axpy(theta_g_step, &self.xi, 1.0);
+            }
+        } else {
+            self.theta_g.axpy(theta_g_step, &self.xi, 1.0);
+        }
+        self.theta_h.axpy(t * g.r3 * sf.s, &self.phi, 1.0);
+        if g.projection {
+            let mut clipped = Self::clip_theta(&mut self.theta_f, g.theta_max);
+            clipped |= Self::clip_theta(&mut self.theta_g, g.theta_max);
+            clipped |= Self::clip_theta(&mut self.theta_h, g.theta_max);
+            if clipped {
+                flag_bits |= flags::PROJECTION;
+            }
+        }
+
+        ControlOutput {
+            u,
+            xd: sf.xd,
+            e: sf.e,
+            s: sf.s,
+            f_hat,
+            g_hat,
+            h_hat,
+            flags: flag_bits,
+        }
+    }
+}
+
+/// Classical SMC on the nominal model: u = (−f + xd'' + k1·ė − η·sw(s))/g, with
+/// sw = sgn or the boundary layer's sat(s/Φ).
+#[derive(Clone, Debug)]
+pub struct Smc {
+    reference: Reference,
+    k1: f64,
+    config: SmcConfig,
+    model: PendulumParams,
+    boundary_layer: bool,
+}
+
+impl Smc {
+    pub fn new(config: &Config, boundary_layer: bool) -> Self {
+        Self {
+            reference: config.reference,
+            k1: config.controller.k1,
+            model: config.controller.smc.nominal_model,
+            config: config.controller.smc.clone(),
+            boundary_layer,
+        }
+    }
+}
+
+impl Controller for Smc {
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        let sf = sliding_surface(&self.reference, self.k1, obs);
+        let (f, g) = self.model.f_and_g(obs.x1, obs.x2);
+        let switching = if self.boundary_layer {
+            (sf.s / self.config.boundary_layer).clamp(-1.0, 1.0)
+        } else if sf.s > 0.0 {
+            1.0
+        } else if sf.s < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        let h = self.config.eta * switching;
+        let u = (-f + sf.xd_ddot + self.k1 * sf.e_dot - h) / g;
+        ControlOutput {
+            u,
+            xd: sf.xd,
+            e: sf.e,
+            s: sf.s,
+            f_hat: f,
+            g_hat: g,
+            h_hat: h,
+            flags: if u.is_finite() {
+                0
+            } else {
+                flags::NON_FINITE_CONTROL
+            },
+        }
+    }
+}
+
+/// Any of the configured laws, dispatched without a heap allocation.
+#[derive(Clone, Debug)]
+pub enum AnyController {
+    Afsmc(Box<Afsmc>),
+    Smc(Smc),
+}
+
+impl AnyController {
+    /// The law `controller.kind` names.
+    pub fn from_config(config: &Config) -> Result<Self, BuildError> {
+        Ok(match config.controller.kind {
+            ControllerKind::Afsmc => AnyController::Afsmc(Box::new(Afsmc::new(config)?)),
+            ControllerKind::Smc => AnyController::Smc(Smc::new(config, false)),
+            ControllerKind::SmcBoundary => AnyController::Smc(Smc::new(config, true)),
+        })
+    }
+}
+
+impl Controller for AnyController {
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        match self {
+            AnyController::Afsmc(c) => c.step(obs),
+            AnyController::Smc(c) => c.step(obs),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    /// One AFSMC step from x(0) = [π/60, 0] of the `paper` profile, by hand.
+    #[test]
+    fn first_afsmc_step_matches_hand_computation() {
+        let config = Config::layered(Some("paper"), None).unwrap();
+        let mut c = Afsmc::new(&config).unwrap();
+        let x1 = PI / 60.0;
+        let out = c.step(&Observation {
+            k: 0,
+            t: 0.0,
+            x1,
+            x2: 0.0,
+        });
+        // xd = 0, xd' = 0.1π, xd'' = 0; e = −π/60, ė = 0.1π; s = −(5e + ė) = π/12 − 0.1π.
+        let e = -x1;
+        let e_dot = 0.1 * PI;
+        let s = -(5.0 * e + e_dot);
+        assert!((out.s - s).abs() < 1e-15);
+        // Every θ is 0.1 and the bases sum to 1 (no offsets), so f̂ = ĝ = ĥ = 0.1.
+        assert!((out.f_hat - 0.1).abs() < 1e-15);
+        assert!((out.g_hat - 0.1).abs() < 1e-15);
+        assert!((out.h_hat - 0.1).abs() < 1e-15);
+        let u = (5.0 * e_dot + 0.0 - 0.1 - 0.1) / 0.1;
+        assert!((out.u - u).abs() < 1e-12, "{} vs {u}", out.u);
+        // After the step Σθf = 25·0.1 + T·r1·s·Σξ = 2.5 + 0.001·5·s.
+        let (tf, tg, th) = c.parameters();
+        assert!((tf.sum() - (2.5 + 0.001 * 5.0 * s)).abs() < 1e-14);
+        assert!((tg.sum() - (2.5 + 0.001 * 1.0 * s * u)).abs() < 1e-12);
+        assert!((th.sum() - (0.3 + 0.001 * 10.0 * s)).abs() < 1e-14);
+    }
+
+    #[test]
+    fn book_offsets_enter_g_hat() {
+        let config = Config::default();
+        let mut c = Afsmc::new(&config).unwrap();
+        let out = c.step(&Observation {
+            k: 0,
+            t: 0.0,
+            x1: 0.0,
+            x2: 0.0,
+        });
+        let mut xi = Basis::zeros();
+        FuzzyBasis::compile(&config.fuzzy.state_basis, 2)
+            .unwrap()
+            .evaluate(&[0.0, 0.0], Normalisation::Offset(0.001), &mut xi);
+        assert!((out.g_hat - (0.1 * xi.sum() + 0.001)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn projection_keeps_the_used_g_hat_above_g_min_and_saturation_clips_u() {
+        let mut config = Config::layered(Some("paper"), None).unwrap();
+        config.controller.afsmc.projection = true;
+        config.controller.afsmc.saturation = true;
+        config.controller.afsmc.theta_init = 0.01; // ĝ = 0.01 < g-min = 0.05
+        let mut c = Afsmc::new(&config).unwrap();
+        let out = c.step(&Observation {
+            k: 0,
+            t: 0.0,
+            x1: 0.05,
+            x2: 0.0,
+        });
+        assert!(out.flags & flags::PROJECTION != 0);
+        assert!(out.u.abs() <= 50.0);
+        assert!(
+            (out.g_hat - 0.01).abs() < 1e-15,
+            "the reported ĝ is the raw one"
+        );
+    }
+
+    #[test]
+    fn smc_inverts_the_nominal_model() {
+        let config = Config::default();
+        let mut c = Smc::new(&config, false);
+        let out = c.step(&Observation {
+            k: 0,
+            t: 0.0,
+            x1: 0.0,
+            x2: 0.0,
+        });
+        let (f, g) = PendulumParams::default().f_and_g(0.0, 0.0);
+        // e = 0, ė = 0.1, s = −0.1 < 0: sgn = −1.
+        let u = (-f + 0.0 + 3.0 * 0.1 + 1.0) / g;
+        assert!((out.u - u).abs() < 1e-12);
+        let mut b = Smc::new(&config, true);
+        let out = b.step(&Observation {
+            k: 0,
+            t: 0.0,
+            x1: 0.0,
+            x2: 0.0,
+        });
+        // |s| = 0.1 > Φ = 0.05: sat = −1, same as sgn.
+        assert!((out.u - u).abs() < 1e-12);
+    }
+}
