@@ -108,7 +108,7 @@ pub struct RunConfig {
 impl Default for RunConfig {
     fn default() -> Self {
         Self {
-            mode: Mode::Inprocess,
+            mode: Mode::Realtime,
             duration_s: 20.0,
             seed: 1,
             scenario: Scenario::Nominal,

@@ -20,3 +20,5 @@ pub const DEADLINE_MISS: u32 = 1 << 16;
 pub const CONTROL_REFUSED: u32 = 1 << 17;
 /// Plant: |x1| is beyond the fallen-pendulum limit.
 pub const FALLEN: u32 = 1 << 18;
+/// Plant: this tick was skipped after an overrun (no state published; fallback integrated).
+pub const SKIPPED_TICK: u32 = 1 << 19;

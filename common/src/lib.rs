@@ -9,6 +9,8 @@
 //! - [`config`]: the typed configuration, its built-in profiles and its validation;
 //! - [`flags`]: the status bits of messages and telemetry;
 //! - [`metrics`]: SPEC.md's tracking and chattering metrics;
+//! - [`wire`] and [`iox`]: the messages, service names and options every process uses;
+//! - [`plant_port`]: the plant side of the protocol, for `plant-sim` and HIL bridges;
 //! - [`reference`] and [`time`]: the reference trajectory and the tick grid.
 //!
 //! ```
@@ -25,10 +27,14 @@
 pub mod config;
 pub mod flags;
 pub mod fuzzy;
+pub mod iox;
 pub mod metrics;
 pub mod pendulum;
+pub mod plant_port;
+pub mod realtime;
 pub mod reference;
 pub mod time;
+pub mod wire;
 
 pub use config::{Config, ConfigError, ConfigFile, ControllerKind, Mode, Scenario};
 pub use fuzzy::{Basis, FuzzyBasis, Normalisation, MAX_RULES};

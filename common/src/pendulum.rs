@@ -280,6 +280,12 @@ impl Actuation {
             self.pending = answer;
             due
         };
+        self.apply_due(due)
+    }
+
+    /// The u to apply given the control due now (the answer to tick k − delay-ticks), for a
+    /// plant that collects the delayed answer itself.
+    pub fn apply_due(&mut self, due: Option<f64>) -> Applied {
         let applied = match due {
             Some(u) if u.is_finite() => Applied {
                 u,

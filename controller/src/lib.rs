@@ -2,7 +2,9 @@
 //!
 //! - [`law`]: the AFSMC (eqs. 7, 10, 15–17) and the classical SMC baselines as pure,
 //!   allocation-free step functions behind one [`Controller`] trait;
+//! - [`daemon`]: the `afsmc-controller` loop over iceoryx2;
 //! - [`inprocess`]: the closed loop in one process (the reference the IPC modes match);
+//! - [`launcher`]: the two-process run, supervision and the telemetry join;
 //! - [`record`]: per-tick rows, `telemetry.csv` and `report.json`.
 //!
 //! ```
@@ -14,10 +16,26 @@
 //! assert!(out.u.is_finite());
 //! ```
 
+pub mod daemon;
 pub mod inprocess;
+pub mod launcher;
 pub mod law;
 pub mod record;
 
 pub use inprocess::{run_inprocess, Outcome};
 pub use law::{Afsmc, AnyController, ControlOutput, Controller, Observation, Smc};
 pub use record::{Report, Row};
+
+/// Logs to stderr at `level` (error … trace), else RUST_LOG, else info.
+pub fn init_logging(level: Option<&str>) {
+    use tracing_subscriber::EnvFilter;
+    let filter = level
+        .and_then(|l| EnvFilter::try_new(l).ok())
+        .or_else(|| EnvFilter::try_from_default_env().ok())
+        .unwrap_or_else(|| EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}

@@ -1,1 +1,286 @@
-fn main() {}
+//! `plant-sim`: the simulated inverted pendulum as a process. It owns the clock: in
+//! `realtime` it wakes at absolute deadlines k·T, publishes the state, waits for the
+//! control up to the control deadline (else applies the fallback and counts a miss) and
+//! integrates the tick; in `lockstep` it waits for every answer, without sleeping.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use afsmc_common::config::{MissedTickPolicy, Mode};
+use afsmc_common::plant_port::{PlantPort, Take};
+use afsmc_common::time::{tick_count, tick_time_s};
+use afsmc_common::wire::{check_instance_name, PlantTelemetry, WIRE_VERSION};
+use afsmc_common::{flags, iox, Actuation, Config, ConfigFile, PendulumPlant};
+use anyhow::Context as _;
+use clap::Parser;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "plant-sim",
+    version,
+    about = "The simulated inverted pendulum: owns the clock and publishes the state each tick.",
+    long_about = "The simulated inverted pendulum. Normally started by `afsmc run`; alone, it waits \
+                  for a controller and a telemetry subscriber on the instance's services, then runs \
+                  the configured duration in the configured mode (lockstep or realtime)."
+)]
+struct Args {
+    /// The complete configuration of the run (as `afsmc run` writes it to config.toml).
+    /// Default: $AFSMC_CONFIG.
+    #[arg(long, env = "AFSMC_CONFIG", value_name = "FILE")]
+    config: PathBuf,
+    /// Instance name: the services are afsmc/<instance>/…. Default: $AFSMC_INSTANCE.
+    #[arg(long, env = "AFSMC_INSTANCE", value_name = "NAME")]
+    instance: String,
+    /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
+    #[arg(long, value_name = "LEVEL")]
+    log_level: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let filter = args
+        .log_level
+        .as_deref()
+        .and_then(|l| tracing_subscriber::EnvFilter::try_new(l).ok())
+        .or_else(|| tracing_subscriber::EnvFilter::try_from_default_env().ok())
+        .unwrap_or_else(|| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+    let config = match load(&args) {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args.instance, &config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn load(args: &Args) -> anyhow::Result<Config> {
+    check_instance_name(&args.instance)?;
+    let file = ConfigFile::read(&args.config)?;
+    let config = Config::layered(None, Some(&file))?;
+    config.validate()?;
+    if config.run.mode == Mode::Inprocess {
+        anyhow::bail!("run.mode = \"inprocess\" runs without plant-sim; use lockstep or realtime");
+    }
+    Ok(config)
+}
+
+/// A number that differs at every start of a plant process.
+fn new_epoch() -> u64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    wall ^ (u64::from(std::process::id()) << 48)
+}
+
+fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .context("cannot install the signal handler")?;
+    }
+    let period_ns = config.timing.period_ns;
+    let epoch = new_epoch();
+    let mut port =
+        PlantPort::open(instance, period_ns, epoch).context("cannot open the plant's services")?;
+    for refusal in afsmc_common::realtime::apply(&config.realtime) {
+        tracing::warn!("{refusal}");
+    }
+    tracing::info!(
+        instance,
+        epoch,
+        mode = config.run.mode.name(),
+        "waiting for the controller and the telemetry subscriber"
+    );
+    port.wait_for_peers(
+        Duration::from_millis(config.timing.startup_timeout_ms),
+        &stop,
+    )?;
+
+    let lockstep = config.run.mode == Mode::Lockstep;
+    let ticks = tick_count(config.run.duration_s, period_ns);
+    let lockstep_timeout_ns = config.timing.lockstep_timeout_ms * 1_000_000;
+    let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
+    let mut plant = PendulumPlant::new(&config.plant, period_ns, config.run.seed);
+    let mut actuation = Actuation::new(config.timing.delay_ticks, config.timing.fallback);
+    let mut counts = Counts::default();
+    tracing::info!(ticks, "running");
+
+    let start_ns = iox::monotonic_ns() + 2 * period_ns;
+    let mut k: u64 = 0;
+    while k <= ticks {
+        if stop.load(Ordering::Relaxed) {
+            tracing::info!(tick = k, "stopped by a signal");
+            break;
+        }
+        let deadline = start_ns + k * period_ns;
+        let mut lateness_ns = 0i64;
+        if !lockstep {
+            iox::sleep_until_ns(deadline);
+            let wake = iox::monotonic_ns();
+            lateness_ns = wake as i64 - deadline as i64;
+            // Overrun past the next deadline: skip the ticks whose deadline has passed.
+            if config.timing.missed_tick_policy == MissedTickPolicy::Skip {
+                while k < ticks && start_ns + (k + 1) * period_ns <= wake {
+                    skip_tick(&mut port, &mut plant, &mut actuation, k, &stop, &mut counts)?;
+                    k += 1;
+                }
+            }
+        }
+        let sample = plant.sample();
+        let t = tick_time_s(k, period_ns);
+        let published = port.publish_state(k, t, sample.measured[0], sample.measured[1], 0)?;
+
+        let (answer, round_trip_ns) = if lockstep {
+            take(&mut port, k, published + lockstep_timeout_ns, &stop)?
+        } else if config.timing.delay_ticks == 0 {
+            take(
+                &mut port,
+                k,
+                published + config.timing.control_deadline_ns,
+                &stop,
+            )?
+        } else {
+            (None, 0)
+        };
+        let applied = if !lockstep && config.timing.delay_ticks == 1 {
+            // The answer to k − 1 must have arrived by now (one period after its state).
+            let due = if k == 0 {
+                Some(0.0)
+            } else {
+                take(&mut port, k - 1, 0, &stop)?.0
+            };
+            actuation.apply_due(due)
+        } else {
+            actuation.apply(k, answer)
+        };
+        let mut row_flags = 0;
+        if applied.missed {
+            row_flags |= flags::DEADLINE_MISS;
+            counts.misses += 1;
+        }
+        if applied.refused {
+            row_flags |= flags::CONTROL_REFUSED;
+        }
+        let fallen = config.limits.fallen(sample.x[0]);
+        if fallen {
+            row_flags |= flags::FALLEN;
+        }
+        let row = PlantTelemetry {
+            epoch,
+            seq: k,
+            t_s: t,
+            x1_rad: sample.x[0],
+            x2_rad_s: sample.x[1],
+            f: sample.f,
+            g: sample.g,
+            d: sample.d,
+            u_applied: applied.u,
+            u_received: answer.unwrap_or(f64::NAN),
+            round_trip_ns,
+            lateness_ns,
+            flags: row_flags,
+            wire_version: WIRE_VERSION,
+        };
+        if !port.publish_telemetry(row, lockstep, telemetry_wait, &stop)? {
+            counts.lost_telemetry += 1;
+        }
+        if fallen {
+            tracing::error!(
+                tick = k,
+                x1_rad = sample.x[0],
+                "the pendulum fell: |x1| passed limits.fallen-angle-rad"
+            );
+            break;
+        }
+        if k < ticks {
+            plant.advance(applied.u);
+        }
+        k += 1;
+    }
+    tracing::info!(
+        ticks = k,
+        deadline_misses = counts.misses,
+        skipped_ticks = counts.skipped,
+        duplicate_controls = port.counters.duplicates,
+        late_controls = port.counters.late,
+        lost_telemetry_rows = counts.lost_telemetry,
+        "finished"
+    );
+    Ok(())
+}
+
+#[derive(Default)]
+struct Counts {
+    misses: u64,
+    skipped: u64,
+    lost_telemetry: u64,
+}
+
+/// Takes the control answering `seq` by `deadline_ns`: its u and the round trip.
+fn take(
+    port: &mut PlantPort,
+    seq: u64,
+    deadline_ns: u64,
+    stop: &AtomicBool,
+) -> anyhow::Result<(Option<f64>, u64)> {
+    Ok(match port.take_control(seq, deadline_ns, stop)? {
+        // The echoed publish time is the plant's own: the round trip needs one clock only.
+        Take::Control { input, received_ns } => (
+            Some(input.u),
+            received_ns.saturating_sub(input.state_publish_ns),
+        ),
+        Take::Missed | Take::Interrupted => (None, 0),
+    })
+}
+
+/// A tick whose deadline passed while the plant overran: no state is published, the
+/// fallback is integrated, and the tick is recorded as missed and skipped.
+fn skip_tick(
+    port: &mut PlantPort,
+    plant: &mut PendulumPlant,
+    actuation: &mut Actuation,
+    k: u64,
+    stop: &AtomicBool,
+    counts: &mut Counts,
+) -> anyhow::Result<()> {
+    let sample = plant.sample();
+    let applied = actuation.apply_due(None);
+    counts.misses += 1;
+    counts.skipped += 1;
+    let row = PlantTelemetry {
+        epoch: port.epoch(),
+        seq: k,
+        t_s: sample.t,
+        x1_rad: sample.x[0],
+        x2_rad_s: sample.x[1],
+        f: sample.f,
+        g: sample.g,
+        d: sample.d,
+        u_applied: applied.u,
+        u_received: f64::NAN,
+        round_trip_ns: 0,
+        lateness_ns: 0,
+        flags: flags::DEADLINE_MISS | flags::SKIPPED_TICK,
+        wire_version: WIRE_VERSION,
+    };
+    if !port.publish_telemetry(row, false, Duration::ZERO, stop)? {
+        counts.lost_telemetry += 1;
+    }
+    plant.advance(applied.u);
+    Ok(())
+}

@@ -5,9 +5,10 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use afsmc_common::wire::check_instance_name;
 use afsmc_common::{Config, ConfigFile, ControllerKind, Mode, Scenario};
 use afsmc_controller::record::{summary, write_telemetry_csv, Report, Timing};
-use afsmc_controller::run_inprocess;
+use afsmc_controller::{launcher, run_inprocess};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -86,8 +87,10 @@ struct RunArgs {
     /// the configuration's run.scenario (nominal).
     #[arg(long, value_enum)]
     scenario: Option<ScenarioArg>,
-    /// inprocess: one process, no IPC (the pure simulation). Default: the configuration's
-    /// run.mode, which is inprocess until the two-process loop lands.
+    /// inprocess: one process, no IPC (the pure simulation); lockstep: two processes over
+    /// iceoryx2, the plant waiting for every answer (deterministic, as fast as IPC allows);
+    /// realtime: two processes, the plant paced at the period (1 kHz). Default: the
+    /// configuration's run.mode (realtime).
     #[arg(long, value_enum)]
     mode: Option<ModeArg>,
     /// Control law: afsmc, smc (classical, sgn(s)) or smc-boundary (sat(s/Φ)).
@@ -229,12 +232,13 @@ fn default_out_dir(config: &Config) -> PathBuf {
 
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let config = run_config(&args)?;
-    if config.run.mode != Mode::Inprocess {
-        return Err(usage(format!(
-            "mode {} needs the two-process loop, which this build does not have yet; use --mode inprocess",
-            config.run.mode.name()
-        )));
-    }
+    let instance = match &args.instance {
+        Some(name) => {
+            check_instance_name(name).map_err(usage)?;
+            name.clone()
+        }
+        None => launcher::fresh_instance(),
+    };
     let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
     std::fs::create_dir_all(&out)
         .with_context(|| format!("cannot create the output folder {}", out.display()))?;
@@ -258,27 +262,51 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         profile = %config.profile,
         scenario = config.run.scenario.name(),
         controller = config.controller.kind.name(),
+        mode = config.run.mode.name(),
         duration_s = config.run.duration_s,
+        instance = %instance,
         out = %out.display(),
-        "running in-process"
+        "running"
     );
-    let outcome = run_inprocess(&config, &stop)?;
-    write_telemetry_csv(&out.join("telemetry.csv"), &outcome.rows)
+    let (rows, timing, faults, fallen_at, interrupted, failure) =
+        if config.run.mode == Mode::Inprocess {
+            let o = run_inprocess(&config, &stop)?;
+            (
+                o.rows,
+                Timing::default(),
+                o.faults,
+                o.fallen_at,
+                o.interrupted,
+                None,
+            )
+        } else {
+            let o = launcher::run_two_process(
+                &config,
+                &out.join("config.toml"),
+                &out,
+                &instance,
+                args.log_level.as_deref(),
+                &stop,
+            )?;
+            (
+                o.rows,
+                o.timing,
+                o.faults,
+                o.fallen_at,
+                o.interrupted,
+                o.failure,
+            )
+        };
+    write_telemetry_csv(&out.join("telemetry.csv"), &rows)
         .with_context(|| format!("cannot write {}", out.join("telemetry.csv").display()))?;
-    let report = Report::new(
-        &config,
-        &outcome.rows,
-        Timing::default(),
-        outcome.faults.clone(),
-        outcome.interrupted,
-    );
+    let report = Report::new(&config, &rows, timing, faults, interrupted);
     report
         .write(&out.join("report.json"))
         .with_context(|| format!("cannot write {}", out.join("report.json").display()))?;
     print!("{}", summary(&report));
     println!("  written to {}", out.display());
 
-    if outcome.interrupted {
+    if interrupted {
         let code = if terminate.load(Ordering::Relaxed) {
             143
         } else {
@@ -286,7 +314,11 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         };
         return Ok(ExitCode::from(code));
     }
-    if let Some(k) = outcome.fallen_at {
+    if let Some(why) = failure {
+        eprintln!("afsmc: the run failed: {why} (see {})", out.display());
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(k) = fallen_at {
         eprintln!(
             "afsmc: the pendulum fell at tick {k} (t = {} s): |x1| passed limits.fallen-angle-rad = {} rad",
             afsmc_common::time::tick_time_s(k, config.timing.period_ns),

@@ -1,0 +1,376 @@
+//! Opening an instance's iceoryx2 services with the options every peer must use, the
+//! monotonic clock, waiting on a listener with a nanosecond timeout, and clean-up of what
+//! dead processes leave.
+//!
+//! Every process opens the same services with the same options through this module, so
+//! an option that differs between peers cannot happen (iceoryx2 refuses an open whose
+//! explicit options differ from the creator's).
+
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::event::PortFactory as EventService;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
+use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+
+/// Shared-memory names start with this (in /dev/shm).
+pub const SHM_PREFIX: &str = "afsmc_";
+/// iceoryx2's node and service files live here.
+pub const ROOT_PATH: &str = "/tmp/afsmc-iox2/";
+/// Depth of the state and control buffers (the newest sample is what counts).
+pub const SAMPLE_BUFFER: usize = 16;
+/// Depth of the telemetry buffers: over a second at the highest lockstep rate measured.
+pub const TELEMETRY_BUFFER: usize = 131_072;
+
+/// Why an IPC operation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// iceoryx2's configuration could not be made (a path or prefix it refuses).
+    #[error("cannot configure iceoryx2: {0}")]
+    Config(String),
+    /// The node could not be created.
+    #[error("cannot create the iceoryx2 node {name:?}: {detail}")]
+    Node { name: String, detail: String },
+    /// A service exists with a message layout this build does not have.
+    #[error(
+        "layout mismatch on service {service:?}: this process speaks {ours} ({our_size} bytes), \
+         the service carries {theirs}; both sides must be built with the same wire version"
+    )]
+    LayoutMismatch {
+        service: String,
+        ours: String,
+        our_size: usize,
+        theirs: String,
+    },
+    /// A service could not be opened or created.
+    #[error("cannot open service {service:?}: {detail}")]
+    Service { service: String, detail: String },
+    /// A port could not be created.
+    #[error("cannot create a {port} on {service:?}: {detail}")]
+    Port {
+        port: &'static str,
+        service: String,
+        detail: String,
+    },
+    /// Sending or receiving failed.
+    #[error("{operation} on {service:?} failed: {detail}")]
+    Transfer {
+        operation: &'static str,
+        service: String,
+        detail: String,
+    },
+}
+
+/// The iceoryx2 configuration every afsmc process uses (never a file in the working folder).
+pub fn iceoryx_config() -> Result<Config, IpcError> {
+    let mut cfg = Config::default();
+    cfg.global.prefix =
+        FileName::try_from(SHM_PREFIX).map_err(|e| IpcError::Config(format!("{e:?}")))?;
+    cfg.global
+        .set_root_path(&Path::try_from(ROOT_PATH).map_err(|e| IpcError::Config(format!("{e:?}")))?);
+    Ok(cfg)
+}
+
+/// An iceoryx2 node named `name`; iceoryx2 installs no signal handler (each process
+/// handles SIGINT and SIGTERM itself).
+pub fn create_node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    set_log_level_from_env_or(LogLevel::Warn);
+    let cfg = iceoryx_config()?;
+    let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
+        name: name.into(),
+        detail: format!("{e:?}"),
+    })?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::Node {
+            name: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::Service {
+        service: name.into(),
+        detail: format!("{e:?}"),
+    })
+}
+
+/// The payload type name of an existing publish-subscribe service, if one is found.
+fn existing_type_name(name: &str) -> Option<String> {
+    let cfg = iceoryx_config().ok()?;
+    let mut found = None;
+    let _ = ipc::Service::list(&cfg, |details| {
+        if details.static_details.name().as_str() == name {
+            if let MessagingPattern::PublishSubscribe(p) =
+                details.static_details.messaging_pattern()
+            {
+                let payload = &p.message_type_details().payload;
+                found = Some(format!(
+                    "{:?} ({} bytes)",
+                    payload.type_name(),
+                    payload.size()
+                ));
+            }
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+/// Which kind of publish-subscribe service: each has its own fixed options.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ServiceKind {
+    /// State or control: a short buffer, the newest sample wins.
+    Sample,
+    /// Telemetry: a deep buffer that never overwrites; publishers discard or wait.
+    Telemetry,
+}
+
+/// Opens (or creates) a publish-subscribe service with the options of its kind.
+pub fn open_pubsub<T>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    kind: ServiceKind,
+) -> Result<PubSubService<ipc::Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let builder = node
+        .service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .history_size(0);
+    let builder = match kind {
+        ServiceKind::Sample => builder
+            .subscriber_max_buffer_size(SAMPLE_BUFFER)
+            .max_publishers(4)
+            .max_subscribers(4)
+            .enable_safe_overflow(true),
+        ServiceKind::Telemetry => builder
+            .subscriber_max_buffer_size(TELEMETRY_BUFFER)
+            .max_publishers(2)
+            .max_subscribers(2)
+            .enable_safe_overflow(false),
+    };
+    builder.open_or_create().map_err(|e| match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes,
+        ) => {
+            IpcError::LayoutMismatch {
+                service: name.into(),
+                // SAFETY: `type_name` only returns the static name the derive wrote.
+                ours: unsafe {
+                    <T as iceoryx2_bb_elementary_traits::type_name::TypeName>::type_name()
+                }
+                .to_string(),
+                our_size: std::mem::size_of::<T>(),
+                theirs: existing_type_name(name).unwrap_or_else(|| "another layout".into()),
+            }
+        }
+        other => IpcError::Service {
+            service: name.into(),
+            detail: format!("{other:?}"),
+        },
+    })
+}
+
+/// Opens (or creates) an event service.
+pub fn open_event(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<EventService<ipc::Service>, IpcError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(4)
+        .open_or_create()
+        .map_err(|e| IpcError::Service {
+            service: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// A publisher on `service`. `wait_when_full`: telemetry in lockstep, where no row may be lost.
+pub fn publisher<T>(
+    service: &PubSubService<ipc::Service, T, ()>,
+    name: &str,
+) -> Result<Publisher<ipc::Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    service
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| IpcError::Port {
+            port: "publisher",
+            service: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// A subscriber on `service` with the service's full buffer.
+pub fn subscriber<T>(
+    service: &PubSubService<ipc::Service, T, ()>,
+    name: &str,
+    kind: ServiceKind,
+) -> Result<Subscriber<ipc::Service, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let depth = match kind {
+        ServiceKind::Sample => SAMPLE_BUFFER,
+        ServiceKind::Telemetry => TELEMETRY_BUFFER,
+    };
+    service
+        .subscriber_builder()
+        .buffer_size(depth)
+        .create()
+        .map_err(|e| IpcError::Port {
+            port: "subscriber",
+            service: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// A notifier on `service`.
+pub fn notifier(
+    service: &EventService<ipc::Service>,
+    name: &str,
+) -> Result<Notifier<ipc::Service>, IpcError> {
+    service
+        .notifier_builder()
+        .create()
+        .map_err(|e| IpcError::Port {
+            port: "notifier",
+            service: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// A listener on `service`.
+pub fn listener(
+    service: &EventService<ipc::Service>,
+    name: &str,
+) -> Result<Listener<ipc::Service>, IpcError> {
+    service
+        .listener_builder()
+        .create()
+        .map_err(|e| IpcError::Port {
+            port: "listener",
+            service: name.into(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Sends `value`; returns how many subscribers took it (0 when every buffer was full).
+pub fn send<T>(
+    publisher: &Publisher<ipc::Service, T, ()>,
+    value: T,
+    name: &str,
+) -> Result<usize, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
+{
+    publisher.send_copy(value).map_err(|e| IpcError::Transfer {
+        operation: "send",
+        service: name.into(),
+        detail: format!("{e:?}"),
+    })
+}
+
+/// CLOCK_MONOTONIC in nanoseconds.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn timespec_from_ns(ns: u64) -> libc::timespec {
+    libc::timespec {
+        tv_sec: (ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+    }
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute, so no drift).
+/// Returns early (false) if a signal interrupted the sleep.
+pub fn sleep_until_ns(deadline_ns: u64) -> bool {
+    let ts = timespec_from_ns(deadline_ns);
+    // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
+    let rc = unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
+    rc == 0
+}
+
+/// What [`wait_for_event`] saw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    /// The listener has notifications (drain them with `try_wait`).
+    Event,
+    /// The timeout passed.
+    Timeout,
+    /// A signal arrived.
+    Interrupted,
+}
+
+/// Waits until `listener` has a notification, until `timeout`, or until a signal.
+/// Nanosecond resolution (ppoll), unlike iceoryx2's millisecond WaitSet timeouts.
+pub fn wait_for_event(listener: &Listener<ipc::Service>, timeout: Duration) -> Wake {
+    // SAFETY: the descriptor stays owned by `listener`, which outlives this call.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = timespec_from_ns(timeout.as_nanos().min(u128::from(u64::MAX)) as u64);
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    match rc {
+        n if n > 0 => Wake::Event,
+        0 => Wake::Timeout,
+        _ => Wake::Interrupted,
+    }
+}
+
+/// Drains every pending notification of `listener` without blocking.
+pub fn drain(listener: &Listener<ipc::Service>) {
+    let _ = listener.try_wait(|_| {});
+}
+
+/// Removes what dead afsmc processes left (nodes, their ports and segments); returns how
+/// many dead nodes were cleaned. Costs milliseconds: never call it from the tick.
+pub fn remove_dead_nodes() -> usize {
+    let Ok(cfg) = iceoryx_config() else { return 0 };
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}

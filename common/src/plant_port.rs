@@ -1,0 +1,354 @@
+//! The plant side of the protocol, as a library: what `plant-sim` uses to speak to the
+//! controller, and what a Rust hardware-in-the-loop bridge can use unchanged.
+//!
+//! ```no_run
+//! use std::time::Duration;
+//! use afsmc_common::plant_port::{PlantPort, Take};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let stop = std::sync::atomic::AtomicBool::new(false);
+//! let mut port = PlantPort::open("demo", 1_000_000, 42)?;
+//! port.wait_for_peers(Duration::from_secs(10), &stop)?;
+//! let published = port.publish_state(0, 0.0, 0.05, 0.0, 0)?;
+//! match port.take_control(0, published + 800_000, &stop)? {
+//!     Take::Control { input, received_ns } => println!("u = {} after {} ns", input.u, received_ns - published),
+//!     Take::Missed | Take::Interrupted => println!("no control in time: apply the fallback"),
+//! }
+//! # Ok(()) }
+//! ```
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventService;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
+
+use crate::flags;
+use crate::iox::{self, IpcError, ServiceKind};
+use crate::wire::{ControlInput, PlantState, PlantTelemetry, ServiceNames, WIRE_VERSION};
+
+/// Which peers are connected to the plant's services.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Peers {
+    /// A subscriber on the state service (the controller).
+    pub state_subscriber: bool,
+    /// A listener on the state event (the controller waits on it).
+    pub state_listener: bool,
+    /// A publisher on the control service (the controller).
+    pub control_publisher: bool,
+    /// A subscriber on the plant telemetry (the launcher).
+    pub telemetry_subscriber: bool,
+}
+
+impl Peers {
+    /// What is still missing, in words; empty when everyone is there.
+    pub fn missing(&self) -> Vec<&'static str> {
+        let mut m = Vec::new();
+        if !self.state_subscriber || !self.state_listener || !self.control_publisher {
+            m.push(
+                "the controller (a subscriber and listener on the state, a publisher of controls)",
+            );
+        }
+        if !self.telemetry_subscriber {
+            m.push("the launcher's telemetry subscriber");
+        }
+        m
+    }
+}
+
+/// Why the plant could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartupError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The peers did not connect within the start-up timeout.
+    #[error("no tick published: after {waited_ms} ms still waiting for {}", .missing.join(" and "))]
+    PeersMissing {
+        waited_ms: u64,
+        missing: Vec<&'static str>,
+    },
+    /// Stopped by a signal while waiting.
+    #[error("stopped by a signal while waiting for the peers")]
+    Interrupted,
+}
+
+/// What [`PlantPort::take_control`] got.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Take {
+    /// The first control answering (epoch, seq), and when it was received (CLOCK_MONOTONIC ns).
+    Control {
+        input: ControlInput,
+        received_ns: u64,
+    },
+    /// No control for that seq by the deadline.
+    Missed,
+    /// The stop flag was raised while waiting.
+    Interrupted,
+}
+
+/// Counters of what arrived that was not the answer being waited for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ControlCounters {
+    /// A second control for a seq already answered.
+    pub duplicates: u64,
+    /// A control for an older seq that came after its tick was settled.
+    pub late: u64,
+    /// Controls for another plant epoch.
+    pub other_epoch: u64,
+    /// Safe-state controls (the controller's watchdog; they answer no tick).
+    pub safe_state: u64,
+    /// Controls whose layout version differs.
+    pub wrong_version: u64,
+}
+
+/// The plant's end of an instance's services.
+#[allow(missing_debug_implementations)]
+pub struct PlantPort {
+    names: ServiceNames,
+    epoch: u64,
+    period_ns: u64,
+    state_service: PubSubService<ipc::Service, PlantState, ()>,
+    state: Publisher<ipc::Service, PlantState, ()>,
+    state_event_service: EventService<ipc::Service>,
+    state_notifier: Notifier<ipc::Service>,
+    control_service: PubSubService<ipc::Service, ControlInput, ()>,
+    control: Subscriber<ipc::Service, ControlInput, ()>,
+    control_listener: Listener<ipc::Service>,
+    telemetry_service: PubSubService<ipc::Service, PlantTelemetry, ()>,
+    telemetry: Publisher<ipc::Service, PlantTelemetry, ()>,
+    /// The last seq whose control was taken.
+    answered: Option<u64>,
+    pub counters: ControlCounters,
+    // Declared last: dropped after every port.
+    _node: Node<ipc::Service>,
+}
+
+impl PlantPort {
+    /// Opens (or creates) the services of `instance` as the plant of epoch `epoch`.
+    pub fn open(instance: &str, period_ns: u64, epoch: u64) -> Result<Self, IpcError> {
+        let names = ServiceNames::new(instance);
+        let node = iox::create_node(&format!("plant-{instance}"))?;
+        let state_service =
+            iox::open_pubsub::<PlantState>(&node, &names.state, ServiceKind::Sample)?;
+        let state = iox::publisher(&state_service, &names.state)?;
+        let state_event_service = iox::open_event(&node, &names.state_event)?;
+        let state_notifier = iox::notifier(&state_event_service, &names.state_event)?;
+        let control_service =
+            iox::open_pubsub::<ControlInput>(&node, &names.control, ServiceKind::Sample)?;
+        let control = iox::subscriber(&control_service, &names.control, ServiceKind::Sample)?;
+        let control_event_service = iox::open_event(&node, &names.control_event)?;
+        let control_listener = iox::listener(&control_event_service, &names.control_event)?;
+        let telemetry_service = iox::open_pubsub::<PlantTelemetry>(
+            &node,
+            &names.plant_telemetry,
+            ServiceKind::Telemetry,
+        )?;
+        let telemetry = iox::publisher(&telemetry_service, &names.plant_telemetry)?;
+        Ok(Self {
+            names,
+            epoch,
+            period_ns,
+            state_service,
+            state,
+            state_event_service,
+            state_notifier,
+            control_service,
+            control,
+            control_listener,
+            telemetry_service,
+            telemetry,
+            answered: None,
+            counters: ControlCounters::default(),
+            _node: node,
+        })
+    }
+
+    /// This plant's epoch.
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    /// Who is connected now.
+    pub fn peers(&self) -> Peers {
+        Peers {
+            state_subscriber: self.state_service.dynamic_config().number_of_subscribers() > 0,
+            state_listener: self
+                .state_event_service
+                .dynamic_config()
+                .number_of_listeners()
+                > 0,
+            control_publisher: self.control_service.dynamic_config().number_of_publishers() > 0,
+            telemetry_subscriber: self
+                .telemetry_service
+                .dynamic_config()
+                .number_of_subscribers()
+                > 0,
+        }
+    }
+
+    /// Waits until the controller and the telemetry subscriber are connected (DESIGN.md's
+    /// start-up handshake), polling every millisecond, at most `timeout`.
+    pub fn wait_for_peers(&self, timeout: Duration, stop: &AtomicBool) -> Result<(), StartupError> {
+        let start = iox::monotonic_ns();
+        loop {
+            let peers = self.peers();
+            if peers.missing().is_empty() {
+                return Ok(());
+            }
+            if stop.load(Ordering::Relaxed) {
+                return Err(StartupError::Interrupted);
+            }
+            let waited = iox::monotonic_ns() - start;
+            if waited >= timeout.as_nanos() as u64 {
+                return Err(StartupError::PeersMissing {
+                    waited_ms: waited / 1_000_000,
+                    missing: peers.missing(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Publishes the state of tick `seq` and wakes the controller; returns the publish time.
+    pub fn publish_state(
+        &mut self,
+        seq: u64,
+        t_s: f64,
+        x1_rad: f64,
+        x2_rad_s: f64,
+        flag_bits: u32,
+    ) -> Result<u64, IpcError> {
+        let publish_ns = iox::monotonic_ns();
+        let state = PlantState {
+            epoch: self.epoch,
+            seq,
+            period_ns: self.period_ns,
+            publish_ns,
+            t_s,
+            x1_rad,
+            x2_rad_s,
+            flags: flag_bits,
+            wire_version: WIRE_VERSION,
+        };
+        iox::send(&self.state, state, &self.names.state)?;
+        self.state_notifier
+            .notify()
+            .map_err(|e| IpcError::Transfer {
+                operation: "notify",
+                service: self.names.state_event.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(publish_ns)
+    }
+
+    /// Looks through the controls received so far for the answer to `seq`.
+    fn scan(&mut self, seq: u64) -> Result<Option<(ControlInput, u64)>, IpcError> {
+        let mut found = None;
+        while let Some(sample) = self.control.receive().map_err(|e| IpcError::Transfer {
+            operation: "receive",
+            service: self.names.control.clone(),
+            detail: format!("{e:?}"),
+        })? {
+            let input = *sample;
+            let received_ns = iox::monotonic_ns();
+            if input.wire_version != WIRE_VERSION {
+                self.counters.wrong_version += 1;
+            } else if input.flags & flags::SAFE_STATE != 0 {
+                self.counters.safe_state += 1;
+            } else if input.epoch != self.epoch {
+                self.counters.other_epoch += 1;
+            } else if input.seq == seq && found.is_none() {
+                found = Some((input, received_ns));
+            } else if input.seq == seq || Some(input.seq) == self.answered {
+                self.counters.duplicates += 1;
+            } else {
+                // An answer to a tick already settled by its deadline.
+                self.counters.late += 1;
+            }
+        }
+        Ok(found)
+    }
+
+    /// Waits for the first control answering `seq` of this epoch until `deadline_ns`
+    /// (CLOCK_MONOTONIC); a deadline already past only looks at what has arrived.
+    pub fn take_control(
+        &mut self,
+        seq: u64,
+        deadline_ns: u64,
+        stop: &AtomicBool,
+    ) -> Result<Take, IpcError> {
+        loop {
+            iox::drain(&self.control_listener);
+            if let Some((input, received_ns)) = self.scan(seq)? {
+                self.answered = Some(seq);
+                return Ok(Take::Control { input, received_ns });
+            }
+            let now = iox::monotonic_ns();
+            if now >= deadline_ns {
+                return Ok(Take::Missed);
+            }
+            if let iox::Wake::Interrupted = iox::wait_for_event(
+                &self.control_listener,
+                Duration::from_nanos(deadline_ns - now),
+            ) {
+                if stop.load(Ordering::Relaxed) {
+                    return Ok(Take::Interrupted);
+                }
+            }
+        }
+    }
+
+    /// Publishes one row of plant telemetry. With `wait` (lockstep) it retries while the
+    /// subscriber's buffer is full, up to `wait_limit`; returns false if the row was dropped.
+    pub fn publish_telemetry(
+        &self,
+        row: PlantTelemetry,
+        wait: bool,
+        wait_limit: Duration,
+        stop: &AtomicBool,
+    ) -> Result<bool, IpcError> {
+        send_telemetry(
+            &self.telemetry,
+            &self.telemetry_service,
+            row,
+            &self.names.plant_telemetry,
+            wait,
+            wait_limit,
+            stop,
+        )
+    }
+}
+
+/// Sends a telemetry row; with `wait`, retries while every subscriber's buffer is full.
+pub fn send_telemetry<T>(
+    publisher: &Publisher<ipc::Service, T, ()>,
+    service: &PubSubService<ipc::Service, T, ()>,
+    row: T,
+    name: &str,
+    wait: bool,
+    wait_limit: Duration,
+    stop: &AtomicBool,
+) -> Result<bool, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
+{
+    let start = iox::monotonic_ns();
+    loop {
+        if iox::send(publisher, row, name)? > 0 {
+            return Ok(true);
+        }
+        let no_subscriber = service.dynamic_config().number_of_subscribers() == 0;
+        if !wait
+            || no_subscriber
+            || stop.load(Ordering::Relaxed)
+            || iox::monotonic_ns() - start > wait_limit.as_nanos() as u64
+        {
+            return Ok(false);
+        }
+        std::thread::sleep(Duration::from_micros(50));
+    }
+}

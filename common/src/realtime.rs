@@ -1,0 +1,53 @@
+//! Optional real-time settings of a process: CPU affinity, SCHED_FIFO, mlockall.
+
+use crate::config::RealtimeConfig;
+
+/// Applies what `config` asks for to the calling thread's process. Returns one sentence
+/// per setting that could not be applied (the process runs anyway, and says so once).
+pub fn apply(config: &RealtimeConfig) -> Vec<String> {
+    let mut refused = Vec::new();
+    // Linux delays timer wake-ups of normal threads by up to 50 µs to batch them; a 1 kHz
+    // loop wants its deadline, not a batch.
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument (nanoseconds).
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+    if config.pin_cpu {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(config.cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc != 0 {
+            refused.push(format!(
+                "cannot pin to CPU {} (realtime.cpu): {}; running unpinned",
+                config.cpu,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if config.fifo_priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: i32::from(config.fifo_priority),
+        };
+        // SAFETY: `param` is a valid sched_param for the calling thread (pid 0).
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc != 0 {
+            refused.push(format!(
+                "cannot use SCHED_FIFO priority {} (realtime.fifo-priority): {}; running with the normal policy",
+                config.fifo_priority,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if config.mlockall {
+        // SAFETY: mlockall takes flags only.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc != 0 {
+            refused.push(format!(
+                "cannot lock memory (realtime.mlockall): {}; running unlocked",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    refused
+}

@@ -1,0 +1,183 @@
+//! The wire contract: the messages the processes exchange, byte for byte, and the names
+//! of the services they use. `docs/wire.md` documents every field's offset, size and unit.
+//!
+//! Every message is `#[repr(C)]`, has no padding, and carries a versioned type name: a
+//! peer built with another layout is refused by iceoryx2 when it opens the service
+//! (`IncompatibleTypes`), and the process says so, naming both versions.
+
+use iceoryx2::prelude::*;
+
+/// The version of the wire layout; part of every type name.
+pub const WIRE_VERSION: u32 = 1;
+
+/// The plant's state at one tick. Published by the plant on `afsmc/<instance>/state`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/PlantState/v1")]
+pub struct PlantState {
+    /// Changes whenever a plant process starts (any value; a new one means seq restarts).
+    pub epoch: u64,
+    /// The tick index k on the plant's grid.
+    pub seq: u64,
+    /// The plant's period T (ns).
+    pub period_ns: u64,
+    /// CLOCK_MONOTONIC at publish, on the plant's host (ns).
+    pub publish_ns: u64,
+    /// t_k = k·T (s).
+    pub t_s: f64,
+    /// The measured angle (rad) and rate (rad/s).
+    pub x1_rad: f64,
+    pub x2_rad_s: f64,
+    /// Plant bits of [`crate::flags`].
+    pub flags: u32,
+    /// [`WIRE_VERSION`].
+    pub wire_version: u32,
+}
+
+/// The control answering one state. Published by the controller on `afsmc/<instance>/control`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/ControlInput/v1")]
+pub struct ControlInput {
+    /// The epoch and seq of the state this answers (for a safe-state control: the last seen).
+    pub epoch: u64,
+    pub seq: u64,
+    /// The answered state's `publish_ns`, echoed, so the plant measures the round trip on its clock.
+    pub state_publish_ns: u64,
+    /// CLOCK_MONOTONIC at publish, on the controller's host (ns).
+    pub publish_ns: u64,
+    /// The control u (after saturation).
+    pub u: f64,
+    /// Controller bits of [`crate::flags`] (SAFE_STATE: this answers no tick).
+    pub flags: u32,
+    /// [`WIRE_VERSION`].
+    pub wire_version: u32,
+}
+
+/// What the controller computed at one tick. On `afsmc/<instance>/telemetry/controller`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/ControllerTelemetry/v1")]
+pub struct ControllerTelemetry {
+    pub epoch: u64,
+    pub seq: u64,
+    pub t_s: f64,
+    /// The observed state the law used.
+    pub x1_rad: f64,
+    pub x2_rad_s: f64,
+    pub xd_rad: f64,
+    pub e_rad: f64,
+    pub s: f64,
+    pub u: f64,
+    pub f_hat: f64,
+    pub g_hat: f64,
+    pub h_hat: f64,
+    /// Time spent in the control law (ns).
+    pub compute_ns: u64,
+    /// State publish → controller wake (ns), both on this host's CLOCK_MONOTONIC.
+    pub state_age_ns: u64,
+    /// Controller bits of [`crate::flags`]; REJECTED_STATE: the columns above are not a control.
+    pub flags: u32,
+    pub wire_version: u32,
+}
+
+/// What only the plant knows at one tick. On `afsmc/<instance>/telemetry/plant`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/PlantTelemetry/v1")]
+pub struct PlantTelemetry {
+    pub epoch: u64,
+    pub seq: u64,
+    pub t_s: f64,
+    /// The true state (rad, rad/s).
+    pub x1_rad: f64,
+    pub x2_rad_s: f64,
+    /// The true f(x), g(x) and d(t).
+    pub f: f64,
+    pub g: f64,
+    pub d: f64,
+    /// The u integrated over this tick.
+    pub u_applied: f64,
+    /// The u the controller sent for this tick (NaN if none came).
+    pub u_received: f64,
+    /// State publish → control received (ns, on the plant's clock); 0 if none came.
+    pub round_trip_ns: u64,
+    /// Actual wake − scheduled deadline (ns); 0 in lockstep.
+    pub lateness_ns: i64,
+    /// Plant bits of [`crate::flags`].
+    pub flags: u32,
+    pub wire_version: u32,
+}
+
+/// The names of one instance's services.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServiceNames {
+    pub state: String,
+    pub state_event: String,
+    pub control: String,
+    pub control_event: String,
+    pub controller_telemetry: String,
+    pub plant_telemetry: String,
+}
+
+impl ServiceNames {
+    /// Every service of `instance`, under `afsmc/<instance>/`.
+    pub fn new(instance: &str) -> Self {
+        let base = format!("afsmc/{instance}");
+        Self {
+            state: format!("{base}/state"),
+            state_event: format!("{base}/state/event"),
+            control: format!("{base}/control"),
+            control_event: format!("{base}/control/event"),
+            controller_telemetry: format!("{base}/telemetry/controller"),
+            plant_telemetry: format!("{base}/telemetry/plant"),
+        }
+    }
+}
+
+/// Why an instance name was refused.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("instance name {0:?}: use 1 to 48 characters from a-z, A-Z, 0-9, '-' and '_'")]
+pub struct InstanceNameError(pub String);
+
+/// Checks an instance name (it becomes part of service and file names).
+pub fn check_instance_name(name: &str) -> Result<(), InstanceNameError> {
+    let ok = !name.is_empty()
+        && name.len() <= 48
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(InstanceNameError(name.into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, size_of};
+
+    /// The sizes docs/wire.md states; a change here is a new wire version.
+    #[test]
+    fn layouts_have_the_documented_sizes_and_no_padding() {
+        assert_eq!(size_of::<PlantState>(), 64);
+        assert_eq!(size_of::<ControlInput>(), 48);
+        assert_eq!(size_of::<ControllerTelemetry>(), 120);
+        assert_eq!(size_of::<PlantTelemetry>(), 104);
+        assert_eq!(align_of::<PlantState>(), 8);
+        assert_eq!(std::mem::offset_of!(PlantState, flags), 56);
+        assert_eq!(std::mem::offset_of!(ControlInput, u), 32);
+        assert_eq!(std::mem::offset_of!(ControllerTelemetry, compute_ns), 96);
+        assert_eq!(std::mem::offset_of!(PlantTelemetry, lateness_ns), 88);
+    }
+
+    #[test]
+    fn instance_names_are_checked() {
+        assert!(check_instance_name("run-1_a").is_ok());
+        assert!(check_instance_name("").is_err());
+        assert!(check_instance_name("a/b").is_err());
+        assert_eq!(ServiceNames::new("x").control, "afsmc/x/control");
+    }
+}
