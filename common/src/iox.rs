@@ -8,6 +8,7 @@
 
 use std::time::Duration;
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -373,4 +374,38 @@ pub fn remove_dead_nodes() -> usize {
         CallbackProgression::Continue
     });
     cleaned
+}
+
+/// The services and live or dead nodes whose names contain `instance`: what an
+/// instance still holds. Empty once every process of it has ended and been cleaned.
+pub fn instance_resources(instance: &str) -> Vec<String> {
+    let Ok(cfg) = iceoryx_config() else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    let _ = ipc::Service::list(&cfg, |details| {
+        let name = details.static_details.name().as_str().to_string();
+        if name.contains(instance) {
+            found.push(format!("service {name}"));
+        }
+        CallbackProgression::Continue
+    });
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        let (kind, name) = match &state {
+            NodeState::Alive(v) => (
+                "live node",
+                v.details().as_ref().map(|d| d.name().as_str().to_string()),
+            ),
+            NodeState::Dead(v) => (
+                "dead node",
+                v.details().as_ref().map(|d| d.name().as_str().to_string()),
+            ),
+            _ => ("node", None),
+        };
+        if let Some(name) = name.filter(|n| n.contains(instance)) {
+            found.push(format!("{kind} {name}"));
+        }
+        CallbackProgression::Continue
+    });
+    found
 }

@@ -1,1 +1,183 @@
-//! Helpers for the end-to-end tests: building and locating the real binaries.
+//! Helpers for the end-to-end tests: building the real binaries once, running `afsmc`
+//! under a guard that cleans up even when a test fails, and reading what a run wrote.
+//!
+//! `cargo test --workspace` does not necessarily build the other packages' executables,
+//! so the first test that needs them builds them, once, with the same profile.
+
+#![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)]
+
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+/// The folder holding `afsmc`, `afsmc-controller` and `plant-sim`, built once per test binary.
+pub fn bin_dir() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .current_dir(workspace_root())
+            .args([
+                "build",
+                "--release",
+                "-p",
+                "afsmc-controller",
+                "-p",
+                "plant-sim",
+                "--bins",
+            ])
+            .status()
+            .expect("cannot run cargo to build the binaries");
+        assert!(status.success(), "building the binaries failed");
+        let target = std::env::var("CARGO_TARGET_DIR")
+            .map_or_else(|_| workspace_root().join("target"), PathBuf::from);
+        target.join("release")
+    })
+}
+
+/// A path to one of the binaries.
+pub fn bin(name: &str) -> PathBuf {
+    bin_dir().join(name)
+}
+
+/// An instance name unique to this test and process.
+pub fn instance(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    let short: String = test
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(24)
+        .collect();
+    format!("t-{short}-{}-{nanos}", std::process::id())
+}
+
+/// A scratch folder under target/ for one test, removed when the guard drops.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = workspace_root().join("target").join("test-runs").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch folder");
+    dir
+}
+
+/// A process group started by a test: killed, with its children, when dropped, and the
+/// iceoryx2 resources of its instance removed, even when an assertion failed.
+#[derive(Debug)]
+pub struct Guard {
+    child: Option<Child>,
+    instance: String,
+}
+
+impl Guard {
+    /// Starts `command` in a new process group for `instance`.
+    pub fn spawn(mut command: Command, instance: &str) -> Guard {
+        command.process_group(0).stdin(Stdio::null());
+        let child = command.spawn().expect("cannot start the process");
+        Guard {
+            child: Some(child),
+            instance: instance.into(),
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    /// Waits for the exit, at most `limit` (a bound against hangs, not a timing check).
+    pub fn wait(&mut self, limit: Duration) -> ExitStatus {
+        let start = Instant::now();
+        let child = self.child.as_mut().expect("running");
+        loop {
+            if let Some(status) = child.try_wait().expect("wait") {
+                return status;
+            }
+            assert!(
+                start.elapsed() < limit,
+                "the process did not end within {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Sends `signal` to the process (not its group).
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(self.pid() as i32, signal) };
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            if child.try_wait().ok().flatten().is_none() {
+                // SAFETY: kill(2) on the process group the child leads.
+                unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+                let _ = child.wait();
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        afsmc_common::iox::remove_dead_nodes();
+        let _ = &self.instance;
+    }
+}
+
+/// Runs `afsmc` with `args` to completion (bounded by `limit`); returns the exit status
+/// and the combined output.
+pub fn run_afsmc(args: &[&str], instance: &str, limit: Duration) -> (ExitStatus, String) {
+    let log = std::env::temp_dir().join(format!("{instance}.out"));
+    let file = std::fs::File::create(&log).expect("log file");
+    let mut command = Command::new(bin("afsmc"));
+    command
+        .args(args)
+        .env("NO_COLOR", "1")
+        .stdout(file.try_clone().expect("log"))
+        .stderr(file);
+    let mut guard = Guard::spawn(command, instance);
+    let status = guard.wait(limit);
+    drop(guard);
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    let _ = std::fs::remove_file(&log);
+    (status, text)
+}
+
+/// Asserts that nothing of `instance` is left in iceoryx2 (services, nodes).
+pub fn assert_nothing_left(instance: &str) {
+    let left = afsmc_common::iox::instance_resources(instance);
+    assert!(left.is_empty(), "instance {instance} left behind: {left:?}");
+}
+
+/// Reads `report.json`.
+pub fn report(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("report.json")).expect("report.json");
+    serde_json::from_str(&text).expect("report.json is JSON")
+}
+
+/// Reads `telemetry.csv` as its lines (header first).
+pub fn telemetry_lines(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("telemetry.csv"))
+        .expect("telemetry.csv")
+        .lines()
+        .map(str::to_owned)
+        .collect()
+}
+
+/// One CSV line as column name → text.
+pub fn columns(header: &str, line: &str) -> BTreeMap<String, String> {
+    header
+        .split(',')
+        .map(str::to_owned)
+        .zip(line.split(',').map(str::to_owned))
+        .collect()
+}

@@ -1,0 +1,116 @@
+//! `afsmc config check` and `afsmc run` refuse bad configuration with the key named and
+//! exit code 2, before anything starts.
+
+use integration_tests::{bin, scratch};
+use std::process::Command;
+
+fn check(name: &str, toml: &str) -> (i32, String) {
+    let dir = scratch(&format!("config-{name}"));
+    let file = dir.join("bad.toml");
+    std::fs::write(&file, toml).unwrap();
+    let out = Command::new(bin("afsmc"))
+        .args(["config", "check"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout),
+    )
+}
+
+#[test]
+fn an_unknown_key_is_refused_with_its_path() {
+    let (code, text) = check("unknown", "[controller.afsmc]\nr4 = 1.0\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("controller.afsmc") && text.contains("r4"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_negative_rate_is_refused_with_key_value_and_range() {
+    let (code, text) = check("negative", "[controller.afsmc]\nr1 = -5.0\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("controller.afsmc.r1") && text.contains("-5") && text.contains(">= 0"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_zero_width_is_refused_naming_the_term() {
+    let toml = r#"
+[[fuzzy.state-basis.inputs]]
+name = "x1"
+terms = [{ name = "ZO", shape = "gaussian", center = 0.0, width = 0.0 }]
+[[fuzzy.state-basis.inputs]]
+name = "x2"
+terms = [{ name = "ZO", shape = "gaussian", center = 0.0, width = 1.0 }]
+"#;
+    let (code, text) = check("width", toml);
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("fuzzy.state-basis.inputs[0].terms[0]") && text.contains("width"),
+        "{text}"
+    );
+}
+
+#[test]
+fn an_empty_rule_base_is_refused() {
+    let (code, text) = check("empty", "[fuzzy.switching-basis]\nrules = []\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("fuzzy.switching-basis.rules"), "{text}");
+}
+
+#[test]
+fn a_file_that_is_not_toml_is_refused() {
+    let (code, text) = check("nottoml", "k1 = = 3\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("not valid TOML"), "{text}");
+}
+
+#[test]
+fn a_deadline_longer_than_the_period_is_refused() {
+    let (code, text) = check("deadline", "[timing]\ncontrol-deadline-ns = 2000000\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("timing.control-deadline-ns") && text.contains("period"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_valid_file_passes_and_the_printed_configuration_checks() {
+    let dir = scratch("config-print");
+    let out = Command::new(bin("afsmc"))
+        .args(["config", "print", "--profile", "paper"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let file = dir.join("paper.toml");
+    std::fs::write(&file, &out.stdout).unwrap();
+    let (code, text) = check("valid", &String::from_utf8_lossy(&out.stdout));
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("profile paper"), "{text}");
+}
+
+#[test]
+fn run_refuses_bad_flags_before_starting() {
+    let dir = scratch("config-run");
+    let out = Command::new(bin("afsmc"))
+        .args(["run", "--mode", "inprocess", "--duration", "soon", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
+    assert!(!dir.join("report.json").exists(), "nothing may run");
+    let out = Command::new(bin("afsmc"))
+        .args(["run", "--profile", "nope"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown profile"));
+}
