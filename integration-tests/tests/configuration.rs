@@ -1,6 +1,8 @@
 //! `afsmc config check` and `afsmc run` refuse bad configuration with the key named and
 //! exit code 2, before anything starts.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use integration_tests::{bin, scratch};
 use std::process::Command;
 

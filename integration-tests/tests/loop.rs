@@ -1,6 +1,8 @@
 //! The real binaries as separate processes: lockstep over iceoryx2 is the same
 //! computation as in-process, bit for bit; realtime is too, up to its first miss.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::time::Duration;
 
 use integration_tests::{
