@@ -25,6 +25,8 @@ pub struct Config {
     pub limits: LimitsConfig,
     pub fuzzy: FuzzyConfig,
     pub realtime: RealtimeConfig,
+    pub supervision: SupervisionConfig,
+    pub faults: FaultsConfig,
 }
 
 impl Default for Config {
@@ -39,6 +41,8 @@ impl Default for Config {
             limits: LimitsConfig::default(),
             fuzzy: FuzzyConfig::default(),
             realtime: RealtimeConfig::default(),
+            supervision: SupervisionConfig::default(),
+            faults: FaultsConfig::default(),
         }
     }
 }
@@ -194,6 +198,13 @@ pub struct ControllerConfig {
     pub k1: f64,
     /// u in the safe state.
     pub safe_u: f64,
+    /// After a safe state: keep the adapted θ, or reset it to theta-init.
+    pub after_safe_state: AfterSafeState,
+    /// Where the controller checkpoints θ (at most once a second and at a clean stop);
+    /// empty for none. The launcher sets it to the run folder's `theta.checkpoint`.
+    pub checkpoint_file: String,
+    /// A restarted controller resumes from the checkpoint (of the same instance), or starts fresh.
+    pub resume_from_checkpoint: bool,
     pub afsmc: AfsmcConfig,
     pub smc: SmcConfig,
 }
@@ -204,9 +215,68 @@ impl Default for ControllerConfig {
             kind: ControllerKind::Afsmc,
             k1: 3.0,
             safe_u: 0.0,
+            after_safe_state: AfterSafeState::Keep,
+            checkpoint_file: String::new(),
+            resume_from_checkpoint: true,
             afsmc: AfsmcConfig::default(),
             smc: SmcConfig::default(),
         }
+    }
+}
+
+/// What the controller does with its adaptation when samples return after a safe state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AfterSafeState {
+    Keep,
+    Reset,
+}
+
+/// What the launcher does when a child process dies.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct SupervisionConfig {
+    /// Restart a child that died (true), or stop the run (false).
+    pub restart: bool,
+    /// Wait before the first restart; doubled at each further restart of the same child.
+    pub restart_backoff_ms: u64,
+    /// Give up after this many restarts of one child.
+    pub max_restarts: u32,
+}
+
+impl Default for SupervisionConfig {
+    fn default() -> Self {
+        Self {
+            restart: false,
+            restart_backoff_ms: 100,
+            max_restarts: 5,
+        }
+    }
+}
+
+/// Faults injected on purpose, for tests and demonstrations. 0 means off.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct FaultsConfig {
+    /// Plant: every n-th tick's state is not published (k = n, 2n, …).
+    pub drop_state_every: u64,
+    /// Plant: every n-th tick's published x1 is NaN.
+    pub nan_state_every: u64,
+    /// Controller: every n-th answer is held back by `delay-control-us` before publishing.
+    pub delay_control_every: u64,
+    pub delay_control_us: u64,
+    /// Controller: at this tick (when > 0), stall for `stall-controller-ms` before answering.
+    pub stall_controller_at_tick: u64,
+    pub stall_controller_ms: u64,
+    /// Plant: at this tick (when > 0), stall for `stall-plant-ms` before publishing.
+    pub stall_plant_at_tick: u64,
+    pub stall_plant_ms: u64,
+}
+
+impl FaultsConfig {
+    /// True when tick `k` is a multiple of `every` (> 0).
+    pub fn hits(every: u64, k: u64) -> bool {
+        every > 0 && k > 0 && k.is_multiple_of(every)
     }
 }
 

@@ -22,3 +22,5 @@ pub const CONTROL_REFUSED: u32 = 1 << 17;
 pub const FALLEN: u32 = 1 << 18;
 /// Plant: this tick was skipped after an overrun (no state published; fallback integrated).
 pub const SKIPPED_TICK: u32 = 1 << 19;
+/// Plant: a fault was injected at this tick on purpose (`[faults]` in the configuration).
+pub const INJECTED_FAULT: u32 = 1 << 20;

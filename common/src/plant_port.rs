@@ -29,7 +29,9 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubSer
 
 use crate::flags;
 use crate::iox::{self, IpcError, ServiceKind};
-use crate::wire::{ControlInput, PlantState, PlantTelemetry, ServiceNames, WIRE_VERSION};
+use crate::wire::{
+    ControlInput, PlantState, PlantStatus, PlantTelemetry, ServiceNames, WIRE_VERSION,
+};
 
 /// Which peers are connected to the plant's services.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -120,6 +122,7 @@ pub struct PlantPort {
     control_listener: Listener<ipc::Service>,
     telemetry_service: PubSubService<ipc::Service, PlantTelemetry, ()>,
     telemetry: Publisher<ipc::Service, PlantTelemetry, ()>,
+    status: Publisher<ipc::Service, PlantStatus, ()>,
     /// The last seq whose control was taken.
     answered: Option<u64>,
     pub counters: ControlCounters,
@@ -148,6 +151,9 @@ impl PlantPort {
             ServiceKind::Telemetry,
         )?;
         let telemetry = iox::publisher(&telemetry_service, &names.plant_telemetry)?;
+        let status_service =
+            iox::open_pubsub::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
+        let status = iox::publisher(&status_service, &names.plant_status)?;
         Ok(Self {
             names,
             epoch,
@@ -161,6 +167,7 @@ impl PlantPort {
             control_listener,
             telemetry_service,
             telemetry,
+            status,
             answered: None,
             counters: ControlCounters::default(),
             _node: node,
@@ -274,7 +281,8 @@ impl PlantPort {
     }
 
     /// Waits for the first control answering `seq` of this epoch until `deadline_ns`
-    /// (CLOCK_MONOTONIC); a deadline already past only looks at what has arrived.
+    /// (CLOCK_MONOTONIC); a control seen after the deadline is late and the tick missed.
+    /// `deadline_ns` = 0 only looks at what has already arrived.
     pub fn take_control(
         &mut self,
         seq: u64,
@@ -284,6 +292,11 @@ impl PlantPort {
         loop {
             iox::drain(&self.control_listener);
             if let Some((input, received_ns)) = self.scan(seq)? {
+                if received_ns > deadline_ns && deadline_ns > 0 {
+                    // It came, but after the deadline: the tick is missed.
+                    self.counters.late += 1;
+                    return Ok(Take::Missed);
+                }
                 self.answered = Some(seq);
                 return Ok(Take::Control { input, received_ns });
             }
@@ -300,6 +313,11 @@ impl PlantPort {
                 }
             }
         }
+    }
+
+    /// Publishes the plant's counters (at least once a second and at exit).
+    pub fn publish_status(&self, status: PlantStatus) -> Result<(), IpcError> {
+        iox::send(&self.status, status, &self.names.plant_status).map(|_| ())
     }
 
     /// Publishes one row of plant telemetry. With `wait` (lockstep) it retries while the

@@ -109,6 +109,63 @@ pub struct PlantTelemetry {
     pub wire_version: u32,
 }
 
+/// The controller's counters, published at least once a second and at exit on
+/// `afsmc/<instance>/status/controller` (the newest sample is what counts).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/ControllerStatus/v1")]
+pub struct ControllerStatus {
+    /// The controller process (a restarted one has another pid).
+    pub pid: u32,
+    pub wire_version: u32,
+    /// 1 once the process is stopping (this is its last status).
+    pub final_status: u32,
+    /// 1 while in the safe state.
+    pub in_safe_state: u32,
+    pub answered: u64,
+    /// States rejected: not finite, outside the physical limits, other wire version.
+    pub rejected: u64,
+    /// Gaps in seq within an epoch.
+    pub lost: u64,
+    pub duplicates: u64,
+    pub out_of_order: u64,
+    /// Queued states passed over because a newer one was there.
+    pub skipped_stale: u64,
+    pub safe_state_entries: u64,
+    pub safe_controls: u64,
+    pub lost_telemetry: u64,
+    pub epoch_changes: u64,
+    /// 1 if θ was restored from a checkpoint at start.
+    pub resumed_from_checkpoint: u64,
+}
+
+/// The plant's counters, published at least once a second and at exit on
+/// `afsmc/<instance>/status/plant`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("afsmc/PlantStatus/v1")]
+pub struct PlantStatus {
+    pub pid: u32,
+    pub wire_version: u32,
+    pub final_status: u32,
+    pub reserved: u32,
+    pub epoch: u64,
+    /// Ticks run so far (the last seq + 1).
+    pub ticks: u64,
+    pub deadline_misses: u64,
+    pub skipped_ticks: u64,
+    /// Controls for a seq already answered, for a tick already settled, for another epoch.
+    pub duplicate_controls: u64,
+    pub late_controls: u64,
+    pub other_epoch_controls: u64,
+    pub safe_state_controls: u64,
+    pub wrong_version_controls: u64,
+    pub lost_telemetry: u64,
+    /// Faults injected: states not published, states published with NaN.
+    pub dropped_states: u64,
+    pub corrupted_states: u64,
+}
+
 /// The names of one instance's services.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ServiceNames {
@@ -118,6 +175,8 @@ pub struct ServiceNames {
     pub control_event: String,
     pub controller_telemetry: String,
     pub plant_telemetry: String,
+    pub controller_status: String,
+    pub plant_status: String,
 }
 
 impl ServiceNames {
@@ -131,6 +190,8 @@ impl ServiceNames {
             control_event: format!("{base}/control/event"),
             controller_telemetry: format!("{base}/telemetry/controller"),
             plant_telemetry: format!("{base}/telemetry/plant"),
+            controller_status: format!("{base}/status/controller"),
+            plant_status: format!("{base}/status/plant"),
         }
     }
 }
@@ -166,6 +227,8 @@ mod tests {
         assert_eq!(size_of::<ControlInput>(), 48);
         assert_eq!(size_of::<ControllerTelemetry>(), 120);
         assert_eq!(size_of::<PlantTelemetry>(), 104);
+        assert_eq!(size_of::<ControllerStatus>(), 104);
+        assert_eq!(size_of::<PlantStatus>(), 112);
         assert_eq!(align_of::<PlantState>(), 8);
         assert_eq!(std::mem::offset_of!(PlantState, flags), 56);
         assert_eq!(std::mem::offset_of!(ControlInput, u), 32);

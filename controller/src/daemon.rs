@@ -2,22 +2,24 @@
 //! rate), it validates the sample, runs the configured law, publishes the control and its
 //! telemetry. Without samples for longer than the watchdog it publishes the safe value,
 //! flagged, until samples return. Nothing in the loop allocates, logs per tick or blocks
-//! on anything but the listener.
+//! on anything but the listener; counters go out in a status message once a second.
 //!
 //! Nothing here knows which plant is attached: simulator, Python or hardware bridge
 //! speak the same services (docs/wire.md).
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use afsmc_common::config::Mode;
+use afsmc_common::config::{AfterSafeState, FaultsConfig, Mode};
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::plant_port::send_telemetry;
 use afsmc_common::wire::{
-    ControlInput, ControllerTelemetry, PlantState, ServiceNames, WIRE_VERSION,
+    ControlInput, ControllerStatus, ControllerTelemetry, PlantState, ServiceNames, WIRE_VERSION,
 };
 use afsmc_common::{flags, Config};
 
+use crate::checkpoint::{self, Checkpointer, Snapshot};
 use crate::law::{AnyController, BuildError, Controller, Observation};
 
 /// Why the daemon stopped with an error.
@@ -27,6 +29,8 @@ pub enum DaemonError {
     Ipc(#[from] IpcError),
     #[error(transparent)]
     Build(#[from] BuildError),
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
     /// The plant ticks at another period than this controller is configured for.
     #[error(
         "the plant's period is {plant_ns} ns but this controller is configured for {ours_ns} ns \
@@ -35,24 +39,29 @@ pub enum DaemonError {
     PeriodMismatch { plant_ns: u64, ours_ns: u64 },
 }
 
-/// What the daemon counted, reported at exit.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Counters {
-    pub answered: u64,
-    pub rejected: u64,
-    pub lost: u64,
-    pub duplicates: u64,
-    pub out_of_order: u64,
-    /// Samples passed over because a newer one was already queued.
-    pub skipped_stale: u64,
-    pub safe_state_entries: u64,
-    pub safe_controls: u64,
-    pub lost_telemetry: u64,
-    pub epoch_changes: u64,
+const STATUS_INTERVAL_NS: u64 = 1_000_000_000;
+
+fn snapshot(law: &AnyController, seq: u64) -> Option<Snapshot> {
+    match law {
+        AnyController::Afsmc(a) => {
+            let (f, g, h) = a.parameters();
+            Some(Snapshot {
+                theta_f: *f,
+                theta_g: *g,
+                theta_h: *h,
+                seq,
+            })
+        }
+        AnyController::Smc(_) => None,
+    }
 }
 
-/// Runs until `stop` is raised.
-pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counters, DaemonError> {
+/// Runs until `stop` is raised; returns the final counters.
+pub fn run(
+    instance: &str,
+    config: &Config,
+    stop: &AtomicBool,
+) -> Result<ControllerStatus, DaemonError> {
     let names = ServiceNames::new(instance);
     let node = iox::create_node(&format!("controller-{instance}"))?;
     let state_service = iox::open_pubsub::<PlantState>(&node, &names.state, ServiceKind::Sample)?;
@@ -70,15 +79,45 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
         ServiceKind::Telemetry,
     )?;
     let telemetry = iox::publisher(&telemetry_service, &names.controller_telemetry)?;
+    let status_service =
+        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)?;
+    let status_publisher = iox::publisher(&status_service, &names.controller_status)?;
 
     let mut law = AnyController::from_config(config)?;
+    let mut status = ControllerStatus {
+        pid: std::process::id(),
+        wire_version: WIRE_VERSION,
+        ..ControllerStatus::default()
+    };
+    let c = &config.controller;
+    let checkpointer = if c.checkpoint_file.is_empty() {
+        None
+    } else {
+        let path = PathBuf::from(&c.checkpoint_file);
+        if c.resume_from_checkpoint {
+            if let (Some(saved), AnyController::Afsmc(a)) =
+                (checkpoint::read(&path, instance)?, &mut law)
+            {
+                a.set_parameters(saved.theta_f, saved.theta_g, saved.theta_h);
+                status.resumed_from_checkpoint = 1;
+                tracing::info!(
+                    after_tick = saved.seq,
+                    "θ restored from the checkpoint {}",
+                    path.display()
+                );
+            }
+        }
+        Some(Checkpointer::start(path, instance))
+    };
+
     let lockstep = config.run.mode == Mode::Lockstep;
     let watchdog = Duration::from_nanos(config.timing.watchdog_ns);
     let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
-    let mut counters = Counters::default();
+    let faults = &config.faults;
     let mut last: Option<(u64, u64)> = None;
     let mut safe = false;
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
+    let mut next_status_ns = iox::monotonic_ns();
 
     let publish_control = |input: ControlInput| -> Result<(), IpcError> {
         iox::send(&control, input, &names.control)?;
@@ -92,11 +131,22 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
 
     tracing::info!(
         instance,
-        controller = config.controller.kind.name(),
+        controller = c.kind.name(),
         mode = config.run.mode.name(),
         "waiting for state samples"
     );
     while !stop.load(Ordering::Relaxed) {
+        let now = iox::monotonic_ns();
+        if now >= next_status_ns {
+            next_status_ns = now + STATUS_INTERVAL_NS;
+            status.in_safe_state = u32::from(safe);
+            iox::send(&status_publisher, status, &names.controller_status)?;
+            if let (Some(cp), Some((_, seq))) = (&checkpointer, last) {
+                if let Some(snap) = snapshot(&law, seq) {
+                    cp.offer(&snap);
+                }
+            }
+        }
         // In lockstep there is no watchdog: wake now and then only to check the stop flag.
         let timeout = if lockstep {
             Duration::from_millis(100)
@@ -114,7 +164,7 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
             detail: format!("{e:?}"),
         })? {
             if count == batch.len() {
-                counters.skipped_stale += 1;
+                status.skipped_stale += 1;
                 batch.copy_within(1.., 0);
                 count -= 1;
             }
@@ -127,10 +177,10 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
                 // Watchdog: no state for longer than timing.watchdog-ns.
                 if !safe {
                     safe = true;
-                    counters.safe_state_entries += 1;
+                    status.safe_state_entries += 1;
                     tracing::warn!(
                         watchdog_ns = config.timing.watchdog_ns,
-                        safe_u = config.controller.safe_u,
+                        safe_u = c.safe_u,
                         "no state sample within the watchdog: safe state"
                     );
                 }
@@ -140,15 +190,15 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
                     seq,
                     state_publish_ns: 0,
                     publish_ns: iox::monotonic_ns(),
-                    u: config.controller.safe_u,
+                    u: c.safe_u,
                     flags: flags::SAFE_STATE,
                     wire_version: WIRE_VERSION,
                 })?;
-                counters.safe_controls += 1;
+                status.safe_controls += 1;
             }
             continue;
         }
-        counters.skipped_stale += count as u64 - 1;
+        status.skipped_stale += count as u64 - 1;
         let Some((sample, wake_ns)) = batch[count - 1] else {
             continue;
         };
@@ -169,17 +219,17 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
         match last {
             Some((epoch, seq)) if epoch == sample.epoch => {
                 if sample.seq == seq {
-                    counters.duplicates += 1;
+                    status.duplicates += 1;
                     continue;
                 }
                 if sample.seq < seq {
-                    counters.out_of_order += 1;
+                    status.out_of_order += 1;
                     continue;
                 }
-                counters.lost += (sample.seq - seq - 1).saturating_sub(passed_over);
+                status.lost += (sample.seq - seq - 1).saturating_sub(passed_over);
             }
             Some(_) => {
-                counters.epoch_changes += 1;
+                status.epoch_changes += 1;
                 tracing::info!(
                     epoch = sample.epoch,
                     "a new plant epoch: the plant restarted"
@@ -191,7 +241,6 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
 
         let valid = sample.wire_version == WIRE_VERSION
             && config.limits.accepts(sample.x1_rad, sample.x2_rad_s);
-        let state_age_ns = wake_ns.saturating_sub(sample.publish_ns);
         let mut row = ControllerTelemetry {
             epoch: sample.epoch,
             seq: sample.seq,
@@ -206,17 +255,23 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
             g_hat: f64::NAN,
             h_hat: f64::NAN,
             compute_ns: 0,
-            state_age_ns,
+            state_age_ns: wake_ns.saturating_sub(sample.publish_ns),
             flags: flags::REJECTED_STATE,
             wire_version: WIRE_VERSION,
         };
         if valid {
             if safe {
                 safe = false;
+                if c.after_safe_state == AfterSafeState::Reset {
+                    law.reset();
+                }
                 tracing::info!(
                     seq = sample.seq,
                     "state samples are back: leaving the safe state"
                 );
+            }
+            if sample.seq == faults.stall_controller_at_tick && faults.stall_controller_ms > 0 {
+                std::thread::sleep(Duration::from_millis(faults.stall_controller_ms));
             }
             let before = iox::monotonic_ns();
             // t_k from the integer seq and the period, as the plant computes it.
@@ -228,6 +283,9 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
                 x2: sample.x2_rad_s,
             });
             let compute_ns = iox::monotonic_ns() - before;
+            if FaultsConfig::hits(faults.delay_control_every, sample.seq) {
+                std::thread::sleep(Duration::from_micros(faults.delay_control_us));
+            }
             publish_control(ControlInput {
                 epoch: sample.epoch,
                 seq: sample.seq,
@@ -237,7 +295,7 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
                 flags: out.flags,
                 wire_version: WIRE_VERSION,
             })?;
-            counters.answered += 1;
+            status.answered += 1;
             row.xd_rad = out.xd;
             row.e_rad = out.e;
             row.s = out.s;
@@ -248,7 +306,7 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
             row.compute_ns = compute_ns;
             row.flags = out.flags;
         } else {
-            counters.rejected += 1;
+            status.rejected += 1;
         }
         if !send_telemetry(
             &telemetry,
@@ -259,8 +317,14 @@ pub fn run(instance: &str, config: &Config, stop: &AtomicBool) -> Result<Counter
             telemetry_wait,
             stop,
         )? {
-            counters.lost_telemetry += 1;
+            status.lost_telemetry += 1;
         }
     }
-    Ok(counters)
+    status.final_status = 1;
+    status.in_safe_state = u32::from(safe);
+    iox::send(&status_publisher, status, &names.controller_status)?;
+    if let Some(cp) = checkpointer {
+        cp.finish(last.and_then(|(_, seq)| snapshot(&law, seq)));
+    }
+    Ok(status)
 }

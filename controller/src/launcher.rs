@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::time::{tick_count, tick_time_s};
-use afsmc_common::wire::{ControllerTelemetry, PlantTelemetry, ServiceNames};
+use afsmc_common::wire::{
+    ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
+};
 use afsmc_common::{flags, Config};
 
 use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, Row, Stats, Timing};
@@ -88,6 +90,8 @@ struct Supervised {
     child: Child,
     exit: Option<std::process::ExitStatus>,
     signalled_by_us: bool,
+    /// Its death is already in the report.
+    recorded: bool,
 }
 
 impl Supervised {
@@ -187,7 +191,24 @@ fn spawn(
         child,
         exit: None,
         signalled_by_us: false,
+        recorded: false,
     })
+}
+
+/// The children's latest status messages, one per process (a restart is another pid).
+#[derive(Debug, Default)]
+struct StatusBoard {
+    controller: HashMap<u32, ControllerStatus>,
+    plant: HashMap<u32, PlantStatus>,
+}
+
+impl StatusBoard {
+    fn controller_sum(&self, f: impl Fn(&ControllerStatus) -> u64) -> u64 {
+        self.controller.values().map(f).sum()
+    }
+    fn plant_sum(&self, f: impl Fn(&PlantStatus) -> u64) -> u64 {
+        self.plant.values().map(f).sum()
+    }
 }
 
 /// Runs the configured duration with both daemons as child processes.
@@ -223,23 +244,37 @@ pub fn run_two_process(
         &names.controller_telemetry,
         ServiceKind::Telemetry,
     )?;
-
-    let mut controller = spawn(
-        "controller",
-        &controller_bin,
-        config_path,
-        instance,
-        &out.join("controller.log"),
-        log_level,
+    let controller_status_service =
+        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)?;
+    let controller_status_rx = iox::subscriber(
+        &controller_status_service,
+        &names.controller_status,
+        ServiceKind::Sample,
     )?;
-    let mut plant = match spawn(
-        "plant",
-        &plant_bin,
-        config_path,
-        instance,
-        &out.join("plant.log"),
-        log_level,
-    ) {
+    let plant_status_service =
+        iox::open_pubsub::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
+    let plant_status_rx = iox::subscriber(
+        &plant_status_service,
+        &names.plant_status,
+        ServiceKind::Sample,
+    )?;
+
+    let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
+        let (binary, log) = match name {
+            "controller" => (&controller_bin, "controller.log"),
+            _ => (&plant_bin, "plant.log"),
+        };
+        spawn(
+            name,
+            binary,
+            config_path,
+            instance,
+            &out.join(log),
+            log_level,
+        )
+    };
+    let mut controller = start_child("controller")?;
+    let mut plant = match start_child("plant") {
         Ok(p) => p,
         Err(e) => {
             controller.terminate();
@@ -251,45 +286,104 @@ pub fn run_two_process(
     let ticks = tick_count(config.run.duration_s, config.timing.period_ns);
     let mut plant_rows: Vec<PlantTelemetry> = Vec::with_capacity(ticks as usize + 1);
     let mut controller_rows: Vec<ControllerTelemetry> = Vec::with_capacity(ticks as usize + 1);
+    let mut board = StatusBoard::default();
     let drain = |plant_rows: &mut Vec<PlantTelemetry>,
-                 controller_rows: &mut Vec<ControllerTelemetry>| {
+                 controller_rows: &mut Vec<ControllerTelemetry>,
+                 board: &mut StatusBoard| {
         while let Ok(Some(s)) = plant_rx.receive() {
             plant_rows.push(*s);
         }
         while let Ok(Some(s)) = controller_rx.receive() {
             controller_rows.push(*s);
         }
+        while let Ok(Some(s)) = controller_status_rx.receive() {
+            board.controller.insert(s.pid, *s);
+        }
+        while let Ok(Some(s)) = plant_status_rx.receive() {
+            board.plant.insert(s.pid, *s);
+        }
     };
 
+    let mut faults = Faults::default();
+    let sv = &config.supervision;
+    let mut restarts = [0u32; 2];
     let started = Instant::now();
     let mut last_progress = Instant::now();
     let mut interrupted = false;
     let mut failure = None;
+    let mut safe_entries_seen = 0;
     loop {
-        drain(&mut plant_rows, &mut controller_rows);
+        drain(&mut plant_rows, &mut controller_rows, &mut board);
+        let last_tick = plant_rows.last().map(|r| r.seq);
+        let safe_entries = board.controller_sum(|c| c.safe_state_entries);
+        if safe_entries > safe_entries_seen {
+            safe_entries_seen = safe_entries;
+            faults.event(
+                last_tick.unwrap_or(0),
+                event_kind::SAFE_STATE,
+                "the controller entered its safe state (no state samples within the watchdog)",
+            );
+        }
         if stop.load(Ordering::Relaxed) {
             interrupted = true;
             break;
         }
+        // A child that ended: the plant finishing is the end of the run; anything else is
+        // a death, which stops the run or, if configured, restarts the child.
+        let mut died = None;
         if plant.poll() {
-            break;
+            if plant.exit.is_some_and(|s| s.success()) {
+                break;
+            }
+            died = Some(0);
+        } else if controller.poll() {
+            died = Some(1);
         }
-        if controller.poll() {
-            failure = Some(
-                controller
-                    .failure()
-                    .unwrap_or_else(|| "the controller exited before the plant finished".into()),
+        if let Some(which) = died {
+            let child = if which == 0 {
+                &mut plant
+            } else {
+                &mut controller
+            };
+            let why = child
+                .failure()
+                .unwrap_or_else(|| format!("{} ended early", child.name));
+            tracing::error!("{why}");
+            faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
+            faults.child_exits.push(child.record(last_tick));
+            failure.get_or_insert(why);
+            if !sv.restart || restarts[which] >= sv.max_restarts {
+                child.recorded = true;
+                break;
+            }
+            let backoff = sv
+                .restart_backoff_ms
+                .saturating_mul(1 << restarts[which].min(16));
+            restarts[which] += 1;
+            iox::remove_dead_nodes();
+            let wait_until = Instant::now() + Duration::from_millis(backoff);
+            while Instant::now() < wait_until && !stop.load(Ordering::Relaxed) {
+                drain(&mut plant_rows, &mut controller_rows, &mut board);
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            let name = child.name;
+            tracing::info!(
+                "restarting the {name} (restart {} of at most {})",
+                restarts[which],
+                sv.max_restarts
             );
-            break;
+            *child = start_child(name)?;
+            continue;
         }
         if last_progress.elapsed() >= Duration::from_secs(5) {
             last_progress = Instant::now();
-            let done = plant_rows.last().map_or(0, |r| r.seq);
+            let done = last_tick.unwrap_or(0);
             tracing::info!(
-                "tick {done} of {ticks} (t = {:.1} s of {} s), {:.0} s elapsed",
+                "tick {done} of {ticks} (t = {:.1} s of {} s), {:.0} s elapsed, {} deadline misses",
                 tick_time_s(done, config.timing.period_ns),
                 config.run.duration_s,
-                started.elapsed().as_secs_f64()
+                started.elapsed().as_secs_f64(),
+                board.plant_sum(|p| p.deadline_misses)
             );
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -297,29 +391,34 @@ pub fn run_two_process(
     // Stop whoever is left, then collect everything they published.
     plant.terminate();
     plant.reap(Duration::from_secs(3));
-    drain(&mut plant_rows, &mut controller_rows);
+    drain(&mut plant_rows, &mut controller_rows, &mut board);
     controller.terminate();
     controller.reap(Duration::from_secs(3));
-    drain(&mut plant_rows, &mut controller_rows);
-    drop(controller_rx);
-    drop(plant_rx);
+    drain(&mut plant_rows, &mut controller_rows, &mut board);
+    drop((
+        controller_rx,
+        plant_rx,
+        controller_status_rx,
+        plant_status_rx,
+    ));
+    drop((
+        plant_service,
+        controller_service,
+        controller_status_service,
+        plant_status_service,
+    ));
     drop(node);
     iox::remove_dead_nodes();
 
-    if failure.is_none() {
-        failure = plant.failure();
-    }
     let last_tick = plant_rows.last().map(|r| r.seq);
-    let mut faults = Faults::default();
     for child in [&plant, &controller] {
-        if child.failure().is_some() {
-            faults.event(
-                last_tick.unwrap_or(0),
-                event_kind::CHILD_EXIT,
-                child.failure().unwrap_or_default(),
-            );
+        if child.exit.is_some() && !child.recorded {
+            if let Some(why) = child.failure() {
+                faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
+                failure.get_or_insert(why);
+            }
+            faults.child_exits.push(child.record(last_tick));
         }
-        faults.child_exits.push(child.record(last_tick));
     }
     if interrupted {
         faults.event(
@@ -344,25 +443,29 @@ pub fn run_two_process(
                 ),
             );
         }
-    }
-    let mut timing = timing_from(config, &plant_rows, &controller_rows);
-    timing.lost_telemetry_rows = lost_rows;
-    for row in &rows {
-        if row.flags & flags::DEADLINE_MISS != 0
-            && faults
-                .events
-                .iter()
-                .filter(|e| e.kind == event_kind::DEADLINE_MISS)
-                .count()
-                < 10
-        {
+        if row.flags & flags::DEADLINE_MISS != 0 {
             faults.event(
                 row.k,
                 event_kind::DEADLINE_MISS,
                 "no control by the deadline: fallback applied",
             );
         }
+        if row.flags & flags::INJECTED_FAULT != 0 {
+            faults.event(
+                row.k,
+                event_kind::INJECTED_FAULT,
+                "a fault was injected here ([faults])",
+            );
+        }
     }
+    faults.safe_state_entries = board.controller_sum(|c| c.safe_state_entries);
+    let mut timing = timing_from(config, &plant_rows, &controller_rows);
+    timing.lost_telemetry_rows = lost_rows;
+    timing.lost_samples = board.controller_sum(|c| c.lost);
+    timing.duplicate_samples =
+        board.controller_sum(|c| c.duplicates) + board.plant_sum(|p| p.duplicate_controls);
+    timing.out_of_order_samples =
+        board.controller_sum(|c| c.out_of_order) + board.plant_sum(|p| p.late_controls);
     Ok(LaunchOutcome {
         rows,
         timing,

@@ -41,6 +41,9 @@ pub struct ControlOutput {
 pub trait Controller {
     /// Computes u_k from the observation and advances the internal state one period.
     fn step(&mut self, obs: &Observation) -> ControlOutput;
+
+    /// Forgets what was learned: the adaptive parameters back to their initial values.
+    fn reset(&mut self) {}
 }
 
 /// Surface quantities shared by every law.
@@ -78,6 +81,12 @@ pub enum BuildError {
     },
 }
 
+fn initial_theta(rules: usize, value: f64) -> Basis {
+    let mut v = Basis::zeros();
+    v.rows_mut(0, rules).fill(value);
+    v
+}
+
 /// The adaptive fuzzy sliding mode controller.
 #[derive(Clone, Debug)]
 pub struct Afsmc {
@@ -112,11 +121,7 @@ impl Afsmc {
                     source,
                 }
             })?;
-        let init = |rules: usize| {
-            let mut v = Basis::zeros();
-            v.rows_mut(0, rules).fill(gains.theta_init);
-            v
-        };
+        let init = |rules: usize| initial_theta(rules, gains.theta_init);
         Ok(Self {
             reference: config.reference,
             k1: config.controller.k1,
@@ -162,6 +167,12 @@ impl Afsmc {
 }
 
 impl Controller for Afsmc {
+    fn reset(&mut self) {
+        self.theta_f = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
+        self.theta_g = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
+        self.theta_h = initial_theta(self.switching_basis.rules(), self.gains.theta_init);
+    }
+
     /// Eq. (10) with θ_k, then θ_{k+1} = θ_k + T·θ' by eqs. (15)–(17) (forward Euler).
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         let g = &self.gains;
@@ -313,6 +324,12 @@ impl Controller for AnyController {
         match self {
             AnyController::Afsmc(c) => c.step(obs),
             AnyController::Smc(c) => c.step(obs),
+        }
+    }
+
+    fn reset(&mut self) {
+        if let AnyController::Afsmc(c) = self {
+            c.reset();
         }
     }
 }

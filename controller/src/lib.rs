@@ -2,10 +2,13 @@
 //!
 //! - [`law`]: the AFSMC (eqs. 7, 10, 15–17) and the classical SMC baselines as pure,
 //!   allocation-free step functions behind one [`Controller`] trait;
+//! - [`checkpoint`]: θ checkpoints written off the real-time thread;
 //! - [`daemon`]: the `afsmc-controller` loop over iceoryx2;
 //! - [`inprocess`]: the closed loop in one process (the reference the IPC modes match);
 //! - [`launcher`]: the two-process run, supervision and the telemetry join;
-//! - [`record`]: per-tick rows, `telemetry.csv` and `report.json`.
+//! - [`record`]: per-tick rows, `telemetry.csv` and `report.json`;
+//! - [`tune`]: `afsmc tune`, the derivative-free search of the gains over SPEC.md's
+//!   scenarios, and the profile it writes.
 //!
 //! ```
 //! use afsmc_common::Config;
@@ -16,11 +19,13 @@
 //! assert!(out.u.is_finite());
 //! ```
 
+pub mod checkpoint;
 pub mod daemon;
 pub mod inprocess;
 pub mod launcher;
 pub mod law;
 pub mod record;
+pub mod tune;
 
 pub use inprocess::{run_inprocess, Outcome};
 pub use law::{Afsmc, AnyController, ControlOutput, Controller, Observation, Smc};

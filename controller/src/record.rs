@@ -93,6 +93,7 @@ pub mod event_kind {
     pub const SAFE_STATE: &str = "safe-state";
     pub const CHILD_EXIT: &str = "child-exit";
     pub const INTERRUPTED: &str = "interrupted";
+    pub const INJECTED_FAULT: &str = "injected-fault";
 }
 
 /// One entry of `faults.events`.

@@ -181,3 +181,71 @@ pub fn columns(header: &str, line: &str) -> BTreeMap<String, String> {
         .zip(line.split(',').map(str::to_owned))
         .collect()
 }
+
+/// The child processes of `pid` with their command names (`/proc/<pid>/comm`, at most
+/// 15 characters: `afsmc-controlle`, `plant-sim`).
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let path = format!("/proc/{pid}/task/{pid}/children");
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse::<u32>().ok())
+        .map(|p| {
+            (
+                p,
+                std::fs::read_to_string(format!("/proc/{p}/comm"))
+                    .unwrap_or_default()
+                    .trim()
+                    .to_string(),
+            )
+        })
+        .collect()
+}
+
+/// Waits (at most `limit`) until `pid` has a child whose command starts with `name`.
+pub fn wait_for_child(pid: u32, name: &str, limit: Duration) -> u32 {
+    wait_for_new_child(pid, name, 0, limit)
+}
+
+/// Like [`wait_for_child`], for a child other than `old` (a restarted one).
+pub fn wait_for_new_child(pid: u32, name: &str, old: u32, limit: Duration) -> u32 {
+    let start = Instant::now();
+    loop {
+        let alive = |p: u32| {
+            std::fs::read_to_string(format!("/proc/{p}/stat"))
+                .map(|s| !s.contains(") Z "))
+                .unwrap_or(false)
+        };
+        if let Some((p, _)) = children_of(pid).into_iter().find(|(p, c)| {
+            *p != old && alive(*p) && (name.starts_with(c.as_str()) || c.starts_with(name))
+        }) {
+            return p;
+        }
+        assert!(
+            start.elapsed() < limit,
+            "no child {name} of {pid} within {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Starts `afsmc` with `args` under a guard, its output going to a file; returns the
+/// guard and the output file.
+pub fn start_afsmc(args: &[&str], instance: &str) -> (Guard, PathBuf) {
+    let log = std::env::temp_dir().join(format!("{instance}.out"));
+    let file = std::fs::File::create(&log).expect("log file");
+    let mut command = Command::new(bin("afsmc"));
+    command
+        .args(args)
+        .env("NO_COLOR", "1")
+        .stdout(file.try_clone().expect("log"))
+        .stderr(file);
+    (Guard::spawn(command, instance), log)
+}
+
+/// Writes a configuration file for a test and returns its path as text.
+pub fn config_file(dir: &Path, text: &str) -> String {
+    let path = dir.join("test.toml");
+    std::fs::write(&path, text).expect("config file");
+    path.display().to_string()
+}

@@ -9,10 +9,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use afsmc_common::config::{MissedTickPolicy, Mode};
+use afsmc_common::config::{FaultsConfig, MissedTickPolicy, Mode};
 use afsmc_common::plant_port::{PlantPort, Take};
 use afsmc_common::time::{tick_count, tick_time_s};
-use afsmc_common::wire::{check_instance_name, PlantTelemetry, WIRE_VERSION};
+use afsmc_common::wire::{check_instance_name, PlantStatus, PlantTelemetry, WIRE_VERSION};
 use afsmc_common::{flags, iox, Actuation, Config, ConfigFile, PendulumPlant};
 use anyhow::Context as _;
 use clap::Parser;
@@ -60,7 +60,9 @@ fn main() -> ExitCode {
         }
     };
     match run(&args.instance, &config) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(Ended::Completed) => ExitCode::SUCCESS,
+        // Stopped by SIGINT / SIGTERM before the end: 128 + the signal, as a shell reports it.
+        Ok(Ended::Signal(sig)) => ExitCode::from(128 + sig as u8),
         Err(e) => {
             tracing::error!("{e:#}");
             ExitCode::from(1)
@@ -87,12 +89,21 @@ fn new_epoch() -> u64 {
     wall ^ (u64::from(std::process::id()) << 48)
 }
 
-fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
+/// How the run ended.
+enum Ended {
+    Completed,
+    Signal(i32),
+}
+
+fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
     let stop = Arc::new(AtomicBool::new(false));
+    let terminated = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop))
             .context("cannot install the signal handler")?;
     }
+    signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminated))
+        .context("cannot install the signal handler")?;
     let period_ns = config.timing.period_ns;
     let epoch = new_epoch();
     let mut port =
@@ -120,12 +131,19 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
     let mut counts = Counts::default();
     tracing::info!(ticks, "running");
 
+    let faults = &config.faults;
+    let mut next_status_ns = 0;
     let start_ns = iox::monotonic_ns() + 2 * period_ns;
     let mut k: u64 = 0;
     while k <= ticks {
         if stop.load(Ordering::Relaxed) {
             tracing::info!(tick = k, "stopped by a signal");
             break;
+        }
+        let now = iox::monotonic_ns();
+        if now >= next_status_ns {
+            next_status_ns = now + 1_000_000_000;
+            counts.publish_status(&mut port, k, false)?;
         }
         let deadline = start_ns + k * period_ns;
         let mut lateness_ns = 0i64;
@@ -141,11 +159,29 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
                 }
             }
         }
+        if k == faults.stall_plant_at_tick && faults.stall_plant_ms > 0 {
+            std::thread::sleep(Duration::from_millis(faults.stall_plant_ms));
+        }
         let sample = plant.sample();
         let t = tick_time_s(k, period_ns);
-        let published = port.publish_state(k, t, sample.measured[0], sample.measured[1], 0)?;
+        // Injected faults: a state not published (the controller never sees tick k), or NaN.
+        let dropped = FaultsConfig::hits(faults.drop_state_every, k);
+        let x1_published = if FaultsConfig::hits(faults.nan_state_every, k) {
+            counts.corrupted += 1;
+            f64::NAN
+        } else {
+            sample.measured[0]
+        };
+        let published = if dropped {
+            counts.dropped += 1;
+            iox::monotonic_ns()
+        } else {
+            port.publish_state(k, t, x1_published, sample.measured[1], 0)?
+        };
 
-        let (answer, round_trip_ns) = if lockstep {
+        let (answer, round_trip_ns) = if dropped {
+            (None, 0)
+        } else if lockstep {
             take(&mut port, k, published + lockstep_timeout_ns, &stop)?
         } else if config.timing.delay_ticks == 0 {
             take(
@@ -169,6 +205,10 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
             actuation.apply(k, answer)
         };
         let mut row_flags = 0;
+        let stalled = k == faults.stall_plant_at_tick && faults.stall_plant_ms > 0;
+        if dropped || x1_published.is_nan() || stalled {
+            row_flags |= flags::INJECTED_FAULT;
+        }
         if applied.missed {
             row_flags |= flags::DEADLINE_MISS;
             counts.misses += 1;
@@ -212,6 +252,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
         }
         k += 1;
     }
+    counts.publish_status(&mut port, k, true)?;
     tracing::info!(
         ticks = k,
         deadline_misses = counts.misses,
@@ -221,7 +262,15 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<()> {
         lost_telemetry_rows = counts.lost_telemetry,
         "finished"
     );
-    Ok(())
+    if stop.load(Ordering::Relaxed) {
+        let signal = if terminated.load(Ordering::Relaxed) {
+            signal_hook::consts::SIGTERM
+        } else {
+            signal_hook::consts::SIGINT
+        };
+        return Ok(Ended::Signal(signal));
+    }
+    Ok(Ended::Completed)
 }
 
 #[derive(Default)]
@@ -229,6 +278,38 @@ struct Counts {
     misses: u64,
     skipped: u64,
     lost_telemetry: u64,
+    dropped: u64,
+    corrupted: u64,
+}
+
+impl Counts {
+    fn publish_status(
+        &self,
+        port: &mut PlantPort,
+        ticks: u64,
+        final_status: bool,
+    ) -> anyhow::Result<()> {
+        let c = port.counters;
+        port.publish_status(PlantStatus {
+            pid: std::process::id(),
+            wire_version: WIRE_VERSION,
+            final_status: u32::from(final_status),
+            reserved: 0,
+            epoch: port.epoch(),
+            ticks,
+            deadline_misses: self.misses,
+            skipped_ticks: self.skipped,
+            duplicate_controls: c.duplicates,
+            late_controls: c.late,
+            other_epoch_controls: c.other_epoch,
+            safe_state_controls: c.safe_state,
+            wrong_version_controls: c.wrong_version,
+            lost_telemetry: self.lost_telemetry,
+            dropped_states: self.dropped,
+            corrupted_states: self.corrupted,
+        })?;
+        Ok(())
+    }
 }
 
 /// Takes the control answering `seq` by `deadline_ns`: its u and the round trip.

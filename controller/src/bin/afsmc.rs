@@ -8,7 +8,7 @@ use std::sync::Arc;
 use afsmc_common::wire::check_instance_name;
 use afsmc_common::{Config, ConfigFile, ControllerKind, Mode, Scenario};
 use afsmc_controller::record::{summary, write_telemetry_csv, Report, Timing};
-use afsmc_controller::{launcher, run_inprocess};
+use afsmc_controller::{launcher, run_inprocess, tune};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -30,6 +30,8 @@ struct Cli {
 enum Command {
     /// Run the controller against the plant and write a report.
     Run(RunArgs),
+    /// Search the AFSMC's gains over the robustness scenarios and write a profile TOML.
+    Tune(TuneArgs),
     /// Print or check configurations.
     #[command(subcommand)]
     Config(ConfigCommand),
@@ -113,6 +115,48 @@ struct RunArgs {
     log_level: Option<String>,
 }
 
+#[derive(clap::Args, Debug)]
+#[command(
+    long_about = "Searches the AFSMC's gains (k1, r1, r2, r3; optionally g-min and the \
+                  Gaussian widths) with Nelder–Mead in log space, every candidate run in \
+                  process in each scenario, in parallel, with projection and saturation on. \
+                  Cost J = Σ over the scenarios of ITSE(10 s)/4.6e-6 + (TV(u)/60)² + \
+                  10·log10(1 + P/1e-7) (P: u's power share above 50 Hz, where there is no \
+                  sensor noise) + the saturated ticks after 0.5 s; a run that diverged costs \
+                  1e8·(2 − completed fraction) instead. Writes the best as a profile TOML (only the keys that differ \
+                  from liu) and prints a before/after table and the trade-off between \
+                  nominal ITSE and noisy total variation."
+)]
+struct TuneArgs {
+    /// TOML file whose keys override the profile: the starting point, the plant and the
+    /// reference to tune for.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Built-in profile to start from. Default: the file's `profile = "…"`, else liu.
+    #[arg(long, value_name = "NAME")]
+    profile: Option<String>,
+    /// Scenarios of the cost, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = tune::parse_scenario,
+          default_value = "nominal,sine,step,heavy,noisy")]
+    scenarios: Vec<Scenario>,
+    /// Parameters to search, comma-separated: k1, r1, r2, r3, g-min, state-width,
+    /// switching-width.
+    #[arg(long, value_delimiter = ',', default_value = "k1,r1,r2,r3")]
+    params: Vec<tune::Parameter>,
+    /// Cost evaluations (each runs every scenario once).
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    budget: usize,
+    /// Seed of the search's simplexes (the sensor noise keeps the configuration's run.seed).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    seed: u64,
+    /// The first simplex's step, in decades of every parameter (restarts halve it).
+    #[arg(long, value_name = "DECADES", default_value_t = tune::DEFAULT_STEP_DECADES)]
+    step: f64,
+    /// Where to write the profile TOML.
+    #[arg(long, value_name = "FILE", default_value = "tuned.toml")]
+    out: PathBuf,
+}
+
 /// A failure the user must fix before anything runs (exit code 2).
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
@@ -139,6 +183,7 @@ fn main() -> ExitCode {
             run(args)
         }
         Command::Config(cmd) => config_command(cmd),
+        Command::Tune(args) => tune_command(args),
     };
     match result {
         Ok(code) => code,
@@ -240,6 +285,14 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         None => launcher::fresh_instance(),
     };
     let out = args.out.clone().unwrap_or_else(|| default_out_dir(&config));
+    let mut config = config;
+    if config.run.mode != Mode::Inprocess && config.controller.checkpoint_file.is_empty() {
+        // A restarted controller finds what the one before it learned.
+        config.controller.checkpoint_file = std::path::absolute(out.join("theta.checkpoint"))
+            .unwrap_or_else(|_| out.join("theta.checkpoint"))
+            .display()
+            .to_string();
+    }
     std::fs::create_dir_all(&out)
         .with_context(|| format!("cannot create the output folder {}", out.display()))?;
     std::fs::write(out.join("config.toml"), config.to_toml())
@@ -326,5 +379,69 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::from(1));
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `afsmc tune`: the search, progress on stderr, the profile to `--out`, the tables to stdout.
+fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
+    let base = load_config(args.config.as_deref(), args.profile.as_deref())?;
+    base.validate().map_err(usage)?;
+    let options = tune::TuneOptions {
+        base,
+        scenarios: args.scenarios.clone(),
+        parameters: args.params.clone(),
+        budget: args.budget,
+        seed: args.seed,
+        step_decades: args.step,
+    };
+    let started = std::time::Instant::now();
+    let mut progress = |p: &tune::Progress| {
+        if p.improved || p.evaluation.is_multiple_of(10) || p.evaluation == p.budget {
+            let values: Vec<String> = p
+                .parameters
+                .iter()
+                .zip(&p.best.values)
+                .map(|(name, v)| format!("{name}={v}"))
+                .collect();
+            eprintln!(
+                "tune: {:>4}/{} restart {} · {:6.1} s · J {:.4e} · best {:.4e}{} · {}",
+                p.evaluation,
+                p.budget,
+                p.restart,
+                started.elapsed().as_secs_f64(),
+                p.current.cost,
+                p.best.cost,
+                if p.improved { " (new)" } else { "" },
+                values.join(" ")
+            );
+        }
+    };
+    let result = tune::tune(&options, &mut progress).map_err(|e| match e {
+        tune::TuneError::Optimiser(_) | tune::TuneError::Toml(_) => anyhow::Error::from(e),
+        other => usage(other),
+    })?;
+    let command: Vec<String> = std::iter::once("afsmc".to_string())
+        .chain(std::env::args().skip(1).map(|a| {
+            if a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_=.,/:".contains(c))
+            {
+                a
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        }))
+        .collect();
+    let text = tune::profile_toml(&result, &command.join(" "))?;
+    std::fs::write(&args.out, text)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    print!("{}", tune::before_after_table(&result));
+    println!();
+    print!("{}", tune::pareto_table(&result, 12));
+    println!(
+        "{} evaluations in {:.1} s · written to {}",
+        result.evaluations.len(),
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

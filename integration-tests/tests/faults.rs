@@ -1,0 +1,534 @@
+//! Faults, bad input and isolation, with real processes: the loop stays safe when a peer
+//! dies, lies or stalls, and the report says what happened at which tick.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use afsmc_common::config::Mode;
+use afsmc_common::iox::{self, ServiceKind};
+use afsmc_common::plant_port::{PlantPort, Take};
+use afsmc_common::wire::{ControllerStatus, ServiceNames};
+use afsmc_common::{flags, Config};
+use integration_tests::{
+    assert_nothing_left, bin, config_file, instance, report, run_afsmc, scratch, start_afsmc,
+    telemetry_lines, wait_for_child, wait_for_new_child, Guard,
+};
+
+const BOUND: Duration = Duration::from_secs(120);
+
+fn rows(dir: &std::path::Path) -> Vec<Vec<String>> {
+    telemetry_lines(dir)[1..]
+        .iter()
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect()
+}
+
+fn flags_of(row: &[String]) -> u32 {
+    row[15].parse().unwrap()
+}
+
+fn event_ticks(r: &serde_json::Value, kind: &str) -> Vec<u64> {
+    r["faults"]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == kind)
+        .map(|e| e["tick"].as_u64().unwrap())
+        .collect()
+}
+
+/// Kills the named child of a running `afsmc run` once the run is `after` in.
+fn kill_child_mid_run(
+    name: &str,
+    test: &str,
+) -> (std::path::PathBuf, serde_json::Value, i32, Duration) {
+    let dir = scratch(test);
+    let inst = instance(test);
+    let cfg = config_file(
+        &dir,
+        "[supervision]\nrestart = true\nrestart-backoff-ms = 100\n",
+    );
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut guard, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "3",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    let pid = wait_for_child(guard.pid(), name, BOUND);
+    std::thread::sleep(Duration::from_millis(1200));
+    let killed_at = Instant::now();
+    // SAFETY: kill(2) on a process this test's launcher started.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let restarted = wait_for_new_child(guard.pid(), name, pid, BOUND);
+    let to_restart = killed_at.elapsed();
+    assert_ne!(restarted, pid, "the {name} is a new process");
+    let status = guard.wait(BOUND);
+    drop(guard);
+    assert_nothing_left(&inst);
+    (
+        out.clone(),
+        report(&out),
+        status.code().unwrap_or(-1),
+        to_restart,
+    )
+}
+
+#[test]
+fn a_killed_controller_is_restarted_and_resumes_from_its_checkpoint() {
+    let (out, r, code, to_restart) = kill_child_mid_run("afsmc-controller", "killctl");
+    println!(
+        "controller killed → new controller process: {to_restart:?} (100 ms back-off included)"
+    );
+    assert_eq!(
+        code, 1,
+        "a child killed by a signal the launcher did not send fails the run"
+    );
+    let exits = r["faults"]["child_exits"].as_array().unwrap();
+    assert!(
+        exits
+            .iter()
+            .any(|e| e["process"] == "controller" && e["signal"] == 9),
+        "{exits:?}"
+    );
+    // The plant kept running: every tick has a row, one epoch, and the ticks without a
+    // controller were deadline misses with the fallback.
+    let rows = rows(&out);
+    assert_eq!(rows.len(), 3001);
+    assert!(
+        rows.iter().all(|r| r[0] == "0"),
+        "the plant was not restarted"
+    );
+    let killed_tick = exits.iter().find(|e| e["signal"] == 9).unwrap()["at_tick"]
+        .as_u64()
+        .unwrap() as usize;
+    assert!(
+        flags_of(&rows[killed_tick + 5]) & flags::DEADLINE_MISS != 0,
+        "misses while no controller runs"
+    );
+    assert!(
+        !rows.last().unwrap()[8].is_empty(),
+        "the restarted controller answers the last ticks"
+    );
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
+    assert!(log.contains("θ restored from the checkpoint"), "{log}");
+}
+
+#[test]
+fn a_killed_plant_is_restarted_and_the_controller_follows_the_new_epoch() {
+    let (out, r, code, to_restart) = kill_child_mid_run("plant-sim", "killplant");
+    println!("plant killed → new plant process: {to_restart:?} (100 ms back-off included)");
+    assert_eq!(code, 1);
+    assert!(r["faults"]["child_exits"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|e| e["process"] == "plant" && e["signal"] == 9));
+    // The controller went to its safe state while no plant ran, and answers the new epoch.
+    assert!(
+        r["faults"]["safe_state_entries"].as_u64().unwrap() >= 1,
+        "{}",
+        r["faults"]
+    );
+    let rows = rows(&out);
+    let second: Vec<&Vec<String>> = rows.iter().filter(|r| r[0] == "1").collect();
+    assert_eq!(
+        second.len(),
+        3001,
+        "the restarted plant ran its whole duration as epoch 1"
+    );
+    assert_eq!(second[0][1], "0", "seq restarts at 0 in the new epoch");
+    assert!(
+        second.iter().filter(|r| !r[8].is_empty()).count() > 2900,
+        "the controller answers the new epoch"
+    );
+}
+
+fn controller_config(dir: &std::path::Path, mode: Mode) -> String {
+    let mut config = Config::default();
+    config.run.mode = mode;
+    config_file(dir, &config.to_toml())
+}
+
+fn start_controller(dir: &std::path::Path, inst: &str, mode: Mode) -> Guard {
+    let mut command = Command::new(bin("afsmc-controller"));
+    command
+        .args([
+            "--config",
+            &controller_config(dir, mode),
+            "--instance",
+            inst,
+        ])
+        .stdout(std::fs::File::create(dir.join("controller.log")).unwrap())
+        .stderr(std::fs::File::create(dir.join("controller.err")).unwrap());
+    Guard::spawn(command, inst)
+}
+
+#[test]
+fn the_controller_rejects_bad_states_and_never_answers_old_ones() {
+    let dir = scratch("validate");
+    let inst = instance("validate");
+    let stop = AtomicBool::new(false);
+    let mut port = PlantPort::open(&inst, 1_000_000, 7).unwrap();
+    let node = iox::create_node(&format!("test-{inst}")).unwrap();
+    let names = ServiceNames::new(&inst);
+    let status_service =
+        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)
+            .unwrap();
+    let status_rx = iox::subscriber(
+        &status_service,
+        &names.controller_status,
+        ServiceKind::Sample,
+    )
+    .unwrap();
+    let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
+    let start = Instant::now();
+    while !(port.peers().state_subscriber
+        && port.peers().control_publisher
+        && port.peers().state_listener)
+    {
+        assert!(start.elapsed() < BOUND, "the controller did not connect");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut exchange = |seq: u64, x1: f64, x2: f64| {
+        let t = seq as f64 / 1000.0;
+        let published = port.publish_state(seq, t, x1, x2, 0).unwrap();
+        // A bound against hangs; an unanswered state waits it out.
+        match port
+            .take_control(seq, published + 300_000_000, &stop)
+            .unwrap()
+        {
+            Take::Control { input, .. } => Some(input.u),
+            _ => None,
+        }
+    };
+    assert!(
+        exchange(0, 0.05, 0.0).is_some(),
+        "a valid state is answered"
+    );
+    assert!(
+        exchange(1, 2.0, 0.0).is_none(),
+        "an angle beyond limits.max-angle-rad is rejected"
+    );
+    assert!(
+        exchange(2, f64::NAN, 0.0).is_none(),
+        "a state that is not finite is rejected"
+    );
+    assert!(
+        exchange(3, 0.05, 25.0).is_none(),
+        "a rate beyond limits.max-rate-rad-s is rejected"
+    );
+    assert!(exchange(4, 0.05, 0.0).is_some());
+    assert!(
+        exchange(2, 0.05, 0.0).is_none(),
+        "a sequence number going backwards is not answered"
+    );
+    assert!(
+        exchange(4, 0.05, 0.0).is_none(),
+        "a repeated sample is not answered twice"
+    );
+    assert!(exchange(5, 0.05, 0.0).is_some(), "the loop goes on");
+    let mut last = None;
+    while let Ok(Some(s)) = status_rx.receive() {
+        last = Some(*s);
+    }
+    assert!(last.is_some(), "a status at least once a second");
+    controller.signal(libc::SIGTERM);
+    let stopped_at = Instant::now();
+    let exit = controller.wait(BOUND);
+    println!("controller stop after SIGTERM: {:?}", stopped_at.elapsed());
+    assert!(exit.success(), "a clean stop exits 0");
+    while let Ok(Some(s)) = status_rx.receive() {
+        last = Some(*s);
+    }
+    let s = last.expect("the controller published its status");
+    assert_eq!(s.final_status, 1);
+    assert_eq!(
+        (s.answered, s.rejected, s.out_of_order, s.duplicates),
+        (3, 3, 1, 1),
+        "{s:?}"
+    );
+    drop(controller);
+    drop((status_rx, status_service, node, port));
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn a_controller_refuses_a_plant_with_another_period() {
+    let dir = scratch("period");
+    let inst = instance("period");
+    let stop = AtomicBool::new(false);
+    let mut port = PlantPort::open(&inst, 2_000_000, 9).unwrap();
+    let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
+    let start = Instant::now();
+    while !port.peers().state_listener {
+        assert!(start.elapsed() < BOUND);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let published = port.publish_state(0, 0.0, 0.05, 0.0, 0).unwrap();
+    let _ = port
+        .take_control(0, published + 200_000_000, &stop)
+        .unwrap();
+    let exit = controller.wait(BOUND);
+    assert_eq!(exit.code(), Some(1));
+    let err = std::fs::read_to_string(dir.join("controller.err")).unwrap();
+    assert!(
+        err.contains("2000000") && err.contains("1000000"),
+        "names both periods: {err}"
+    );
+}
+
+mod mismatch {
+    use iceoryx2::prelude::*;
+
+    /// A plant state as an older build might lay it out.
+    #[derive(Debug, Clone, Copy, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("afsmc/PlantState/v0")]
+    pub struct OldPlantState {
+        pub seq: u64,
+        pub x1: f32,
+        pub x2: f32,
+    }
+}
+
+#[test]
+fn a_process_with_another_message_layout_fails_at_start_naming_both_versions() {
+    let dir = scratch("layout");
+    let inst = instance("layout");
+    let node = iox::create_node(&format!("old-{inst}")).unwrap();
+    let names = ServiceNames::new(&inst);
+    let old = iox::open_pubsub::<mismatch::OldPlantState>(&node, &names.state, ServiceKind::Sample)
+        .unwrap();
+    let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
+    let exit = controller.wait(BOUND);
+    assert_eq!(exit.code(), Some(1), "not a hang");
+    let err = std::fs::read_to_string(dir.join("controller.err")).unwrap();
+    assert!(err.contains("layout mismatch"), "{err}");
+    assert!(
+        err.contains("afsmc/PlantState/v1") && err.contains("afsmc/PlantState/v0"),
+        "names both: {err}"
+    );
+    drop(controller);
+    drop((old, node));
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn injected_faults_show_up_in_the_report_at_their_ticks() {
+    let dir = scratch("inject");
+    let inst = instance("inject");
+    let cfg = config_file(
+        &dir,
+        "[faults]\ndrop-state-every = 500\nnan-state-every = 700\n",
+    );
+    let out = dir.join("run").display().to_string();
+    let (status, text) = run_afsmc(
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "2",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out,
+        ],
+        &inst,
+        BOUND,
+    );
+    assert!(status.success(), "{text}");
+    let r = report(std::path::Path::new(&out));
+    assert_eq!(
+        event_ticks(&r, "injected-fault"),
+        vec![500, 700, 1000, 1400, 1500, 2000]
+    );
+    assert_eq!(
+        event_ticks(&r, "deadline-miss"),
+        vec![500, 700, 1000, 1400, 1500, 2000],
+        "dropped and rejected states get the fallback"
+    );
+    assert_eq!(event_ticks(&r, "rejected-sample"), vec![700, 1400]);
+    assert_eq!(r["faults"]["rejected_samples"], 2);
+    assert_eq!(r["timing"]["deadline_misses"], 6);
+    // The controller saw the gaps the dropped states left.
+    assert_eq!(r["timing"]["lost_samples"], 3, "{}", r["timing"]);
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn a_delayed_answer_in_realtime_is_a_miss_at_that_tick() {
+    let dir = scratch("delay");
+    let inst = instance("delay");
+    let cfg = config_file(
+        &dir,
+        "[faults]\ndelay-control-every = 400\ndelay-control-us = 3000\n",
+    );
+    let out = dir.join("run").display().to_string();
+    let (status, text) = run_afsmc(
+        &[
+            "run",
+            "--duration",
+            "2",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out,
+        ],
+        &inst,
+        BOUND,
+    );
+    assert!(status.success(), "{text}");
+    let rows = rows(std::path::Path::new(&out));
+    for k in [400, 800, 1200, 1600] {
+        assert!(
+            flags_of(&rows[k]) & flags::DEADLINE_MISS != 0,
+            "the answer to tick {k} was held back 3 ms: a miss"
+        );
+    }
+    let r = report(std::path::Path::new(&out));
+    assert!(r["timing"]["deadline_misses"].as_u64().unwrap() >= 4);
+}
+
+#[test]
+fn sigterm_to_the_launcher_stops_everything_and_still_writes_the_report() {
+    let dir = scratch("sigterm");
+    let inst = instance("sigterm");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut guard, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "30",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    wait_for_child(guard.pid(), "plant-sim", BOUND);
+    std::thread::sleep(Duration::from_millis(800));
+    guard.signal(libc::SIGTERM);
+    let sent = Instant::now();
+    let status = guard.wait(BOUND);
+    println!(
+        "launcher stop after SIGTERM (children stopped, report written): {:?}",
+        sent.elapsed()
+    );
+    assert_eq!(status.code(), Some(143));
+    let r = report(&out);
+    assert_eq!(r["interrupted"], true);
+    assert!(r["tracking"]["itse_20s"].is_null());
+    drop(guard);
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn sigterm_to_the_plant_fails_the_run_naming_it() {
+    let dir = scratch("sigplant");
+    let inst = instance("sigplant");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut guard, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "30",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    let plant = wait_for_child(guard.pid(), "plant-sim", BOUND);
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: kill(2) on a process this test's launcher started.
+    unsafe { libc::kill(plant as i32, libc::SIGTERM) };
+    let status = guard.wait(BOUND);
+    assert_eq!(status.code(), Some(1));
+    let r = report(&out);
+    let exits = r["faults"]["child_exits"].as_array().unwrap();
+    assert!(
+        exits
+            .iter()
+            .any(|e| e["process"] == "plant" && e["code"] == 143),
+        "{exits:?}"
+    );
+    drop(guard);
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn two_instances_at_once_never_see_each_others_samples() {
+    let run_one = |profile: &'static str| {
+        std::thread::spawn(move || {
+            let name = format!("iso-{profile}");
+            let dir = scratch(&name);
+            let inst = instance(&name);
+            let lock = dir.join("lock").display().to_string();
+            let inproc = dir.join("inproc").display().to_string();
+            let (a, _) = run_afsmc(
+                &[
+                    "run",
+                    "--profile",
+                    profile,
+                    "--mode",
+                    "lockstep",
+                    "--duration",
+                    "10",
+                    "--instance",
+                    &inst,
+                    "--out",
+                    &lock,
+                ],
+                &inst,
+                BOUND,
+            );
+            let (b, _) = run_afsmc(
+                &[
+                    "run",
+                    "--profile",
+                    profile,
+                    "--mode",
+                    "inprocess",
+                    "--duration",
+                    "10",
+                    "--out",
+                    &inproc,
+                ],
+                &inst,
+                BOUND,
+            );
+            assert!(a.success() && b.success());
+            assert_eq!(
+                telemetry_lines(std::path::Path::new(&lock)),
+                telemetry_lines(std::path::Path::new(&inproc)),
+                "{profile}"
+            );
+            assert_nothing_left(&inst);
+        })
+    };
+    let (p, l) = (run_one("paper"), run_one("liu"));
+    p.join().unwrap();
+    l.join().unwrap();
+}
