@@ -27,6 +27,7 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     pub supervision: SupervisionConfig,
     pub faults: FaultsConfig,
+    pub soak: SoakConfig,
 }
 
 impl Default for Config {
@@ -43,6 +44,7 @@ impl Default for Config {
             realtime: RealtimeConfig::default(),
             supervision: SupervisionConfig::default(),
             faults: FaultsConfig::default(),
+            soak: SoakConfig::default(),
         }
     }
 }
@@ -254,6 +256,28 @@ impl Default for SupervisionConfig {
     }
 }
 
+/// The budget an `afsmc soak` is judged against.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct SoakConfig {
+    /// Loop tick lateness p99 at most this (µs).
+    pub lateness_p99_budget_us: f64,
+    /// Round trip p99 at most this (µs).
+    pub round_trip_p99_budget_us: f64,
+    /// Deadline misses at most this many per million ticks.
+    pub misses_per_million_budget: f64,
+}
+
+impl Default for SoakConfig {
+    fn default() -> Self {
+        Self {
+            lateness_p99_budget_us: 200.0,
+            round_trip_p99_budget_us: 100.0,
+            misses_per_million_budget: 1000.0,
+        }
+    }
+}
+
 /// Faults injected on purpose, for tests and demonstrations. 0 means off.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
@@ -369,6 +393,15 @@ pub struct SensorNoiseConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
 pub struct PlantConfig {
+    /// Which process is the plant (docs/hil.md); the keys below describe the pendulum
+    /// that `plant-sim` (and the reference Python plant) simulate.
+    pub kind: PlantKind,
+    /// With `kind = "command"`: the program and its arguments; the launcher appends
+    /// `--config FILE --instance NAME`.
+    pub command: Vec<String>,
+    /// With `kind = "external"`: how long the launcher waits for a plant to appear on
+    /// the instance's services, and how long it may then stay silent (ms).
+    pub external_timeout_ms: u64,
     pub model: PendulumParams,
     pub initial_angle_rad: f64,
     pub initial_rate_rad_s: f64,
@@ -380,12 +413,38 @@ pub struct PlantConfig {
 impl Default for PlantConfig {
     fn default() -> Self {
         Self {
+            kind: PlantKind::Sim,
+            command: Vec::new(),
+            external_timeout_ms: 30_000,
             model: PendulumParams::default(),
             initial_angle_rad: PI / 60.0,
             initial_rate_rad_s: 0.0,
             rk4_substeps: 1,
             disturbance: DisturbanceConfig::None,
             sensor_noise: SensorNoiseConfig::default(),
+        }
+    }
+}
+
+/// Which process is the plant. After start-up the launcher treats all three alike: the
+/// same supervision, the same report; the controller cannot tell them apart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantKind {
+    /// The launcher starts `plant-sim`.
+    Sim,
+    /// The launcher starts `plant.command` (a hardware-in-the-loop plant in any language).
+    Command,
+    /// The launcher starts nothing and waits for a plant on the instance's services.
+    External,
+}
+
+impl PlantKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            PlantKind::Sim => "sim",
+            PlantKind::Command => "command",
+            PlantKind::External => "external",
         }
     }
 }
@@ -504,9 +563,13 @@ pub enum ConfigError {
 }
 
 /// The profiles built into every binary: (name, TOML text).
-pub const PROFILES: [(&str, &str); 2] = [
+pub const PROFILES: &[(&str, &str)] = &[
     ("liu", include_str!("../../config/liu.toml")),
     ("paper", include_str!("../../config/paper.toml")),
+    // The gains `afsmc tune` found for the paper's reference (issue 8).
+    ("tuned", include_str!("../../config/tuned.toml")),
+    // The reference Python HIL plant as the plant (docs/hil.md).
+    ("hil-python", include_str!("../../config/hil-python.toml")),
 ];
 
 /// The TOML text of a built-in profile.
@@ -551,14 +614,27 @@ fn parse_layer(origin: &str, text: &str) -> Result<toml::Table, ConfigError> {
     Ok(table)
 }
 
-/// Merges `over` into `base`, key by key; a table whose `kind` changes is replaced whole.
-fn merge(base: &mut toml::Table, over: toml::Table) {
+/// The tables whose `kind` selects which other keys they have (tagged enums): a layer
+/// that changes the kind replaces the table whole. Other tables with a `kind` key
+/// (`controller`, `plant`) merge key by key like every table.
+const TAGGED_TABLES: [&str; 1] = ["plant.disturbance"];
+
+/// Merges `over` into `base` (the table at `path`), key by key; a tagged table whose
+/// `kind` changes is replaced whole.
+fn merge(base: &mut toml::Table, over: toml::Table, path: &str) {
     for (key, value) in over {
+        let here = if path.is_empty() {
+            key.clone()
+        } else {
+            format!("{path}.{key}")
+        };
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o))
-                if b.get("kind") == o.get("kind") || o.get("kind").is_none() =>
+                if !TAGGED_TABLES.contains(&here.as_str())
+                    || b.get("kind") == o.get("kind")
+                    || o.get("kind").is_none() =>
             {
-                merge(b, o)
+                merge(b, o, &here)
             }
             (_, value) => {
                 base.insert(key, value);
@@ -617,9 +693,9 @@ impl Config {
                 key_hint: String::new(),
                 message: e.to_string(),
             })?;
-        merge(&mut table, profile_table);
+        merge(&mut table, profile_table, "");
         if let Some(t) = file_table {
-            merge(&mut table, t);
+            merge(&mut table, t, "");
         }
         table.insert("profile".into(), toml::Value::String(name));
         let config: Config =
@@ -829,6 +905,29 @@ impl Config {
         check_model(&mut check, "controller.smc.nominal-model", &s.nominal_model);
 
         let p = &self.plant;
+        check(
+            p.kind != PlantKind::Command || p.command.first().is_some_and(|c| !c.is_empty()),
+            "plant.command",
+            format!("{:?}", p.command),
+            "with plant.kind = \"command\": the program and its arguments, a non-empty list, \
+             e.g. [\"python3\", \"integration-tests/hil/plant.py\"]",
+        );
+        check(
+            p.external_timeout_ms > 0,
+            "plant.external-timeout-ms",
+            p.external_timeout_ms.to_string(),
+            "> 0",
+        );
+        check(
+            p.kind == PlantKind::Sim || r.mode != Mode::Inprocess,
+            "run.mode",
+            format!("\"{}\"", r.mode.name()),
+            &format!(
+                "lockstep or realtime with plant.kind = \"{}\" (inprocess simulates the plant \
+                 inside the launcher)",
+                p.kind.name()
+            ),
+        );
         check_model(&mut check, "plant.model", &p.model);
         let l = &self.limits;
         check(
@@ -1090,6 +1189,45 @@ mod tests {
                 amplitude: 1.0,
                 start_s: 2.0
             }
+        );
+    }
+
+    #[test]
+    fn a_kind_that_selects_no_keys_keeps_the_other_keys_of_the_profile() {
+        let c = Config::layered(
+            Some("paper"),
+            Some(&file(
+                "[controller]\nkind = \"smc\"\n[plant]\nkind = \"command\"\ncommand = [\"./rig\"]\n",
+            )),
+        )
+        .unwrap();
+        assert_eq!(c.controller.kind, ControllerKind::Smc);
+        assert_eq!(c.controller.k1, 5.0, "paper's k1 stays");
+        assert_eq!(c.controller.afsmc.r1, 5.0);
+        assert_eq!(c.plant.kind, PlantKind::Command);
+        assert_eq!(c.plant.command, vec!["./rig".to_string()]);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_plant_source_is_validated() {
+        let hil = Config::layered(Some("hil-python"), None).unwrap();
+        hil.validate().unwrap();
+        assert_eq!(hil.plant.kind, PlantKind::Command);
+        let mut c = Config::default();
+        assert_eq!(c.plant.kind, PlantKind::Sim);
+        c.plant.kind = PlantKind::Command;
+        let m = c.validate().unwrap_err().to_string();
+        assert!(m.contains("plant.command"), "{m}");
+        c.plant.command = vec!["python3".into()];
+        c.validate().unwrap();
+        c.plant.kind = PlantKind::External;
+        c.plant.external_timeout_ms = 0;
+        c.run.mode = Mode::Inprocess;
+        let m = c.validate().unwrap_err().to_string();
+        assert!(
+            m.contains("run.mode") && m.contains("plant.external-timeout-ms"),
+            "{m}"
         );
     }
 

@@ -358,7 +358,8 @@ impl FuzzyBasis {
                 mu[v][t] = self.memberships[v][t].value(x[v]);
             }
         }
-        out.fill(0.0);
+        // A slice fill is a memset; nalgebra's `fill` walks a generic iterator, ~60 ns here.
+        out.as_mut_slice().fill(0.0);
         let mut sum = 0.0;
         for r in 0..self.rules {
             let mut strength = 1.0;

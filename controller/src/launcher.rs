@@ -10,14 +10,17 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use afsmc_common::config::PlantKind;
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::time::{tick_count, tick_time_s};
 use afsmc_common::wire::{
     ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
 };
 use afsmc_common::{flags, Config};
+use iceoryx2::prelude::PortFactory as _;
 
-use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, Row, Stats, Timing};
+use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, Row, Timing};
+use crate::timing::{run_probe, LoopTiming, Probe};
 
 /// Why a two-process run could not be carried out.
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +37,25 @@ pub enum LaunchError {
         #[source]
         source: std::io::Error,
     },
+    /// The plant command of the configuration could not be started.
+    #[error("cannot start the plant command {argv:?} (plant.command, from {cwd}): {source}")]
+    PlantCommand {
+        argv: Vec<String>,
+        cwd: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// No plant appeared on the instance's services (`plant.kind = "external"`).
+    #[error(
+        "no plant appeared on {service:?} within {waited_ms} ms (plant.kind = \"external\", \
+         plant.external-timeout-ms); start it with --config {config} --instance {instance}"
+    )]
+    NoExternalPlant {
+        service: String,
+        waited_ms: u64,
+        config: String,
+        instance: String,
+    },
     #[error("cannot create the log file {path}: {source}")]
     Log {
         path: String,
@@ -44,11 +66,67 @@ pub enum LaunchError {
     Ipc(#[from] IpcError),
 }
 
+/// How the launcher runs the two processes.
+#[derive(Clone, Copy, Debug)]
+pub struct LaunchOptions {
+    /// Keep every row for telemetry.csv and the tracking metrics (off for long soaks,
+    /// where only the histograms are kept).
+    pub keep_rows: bool,
+    /// Busy threads the launcher runs as load while the loop runs.
+    pub load_threads: usize,
+}
+
+impl Default for LaunchOptions {
+    fn default() -> Self {
+        Self {
+            keep_rows: true,
+            load_threads: 0,
+        }
+    }
+}
+
+/// Telemetry as it is drained: rows (if kept), histograms, status messages.
+struct Collected {
+    keep_rows: bool,
+    plant_rows: Vec<PlantTelemetry>,
+    controller_rows: Vec<ControllerTelemetry>,
+    board: StatusBoard,
+    timing: LoopTiming,
+    last: Option<(u64, u64)>,
+    /// Plant rows missing (gaps in seq within an epoch, or an epoch not starting at 0).
+    lost_rows: u64,
+    /// The first tick the plant flagged the pendulum fallen.
+    fallen_at: Option<u64>,
+}
+
+impl Collected {
+    fn add_plant(&mut self, p: &PlantTelemetry) {
+        match self.last {
+            Some((e, s)) if e == p.epoch && p.seq > s + 1 => self.lost_rows += p.seq - s - 1,
+            Some((e, _)) if e != p.epoch => self.lost_rows += p.seq,
+            None => self.lost_rows += p.seq,
+            _ => {}
+        }
+        self.last = Some((p.epoch, p.seq));
+        if p.flags & flags::FALLEN != 0 && self.fallen_at.is_none() {
+            self.fallen_at = Some(p.seq);
+        }
+        self.timing.add_plant(p);
+        if self.keep_rows {
+            self.plant_rows.push(*p);
+        }
+    }
+}
+
 /// What a two-process run produced.
 #[derive(Debug)]
 pub struct LaunchOutcome {
     pub rows: Vec<Row>,
     pub timing: Timing,
+    /// The loop's histograms, for the soak report.
+    pub loop_timing: LoopTiming,
+    /// The timer probe's, in realtime.
+    pub probe: Option<Probe>,
     pub faults: Faults,
     pub fallen_at: Option<u64>,
     pub interrupted: bool,
@@ -85,58 +163,163 @@ pub fn fresh_instance() -> String {
     format!("run-{}-{nanos:09}", std::process::id())
 }
 
+/// A plant the launcher did not start (`plant.kind = "external"`): it knows it only by
+/// what it publishes, and it never signals it.
+struct External {
+    /// Silent for longer than this (plant.external-timeout-ms): gone.
+    timeout: Duration,
+    /// The newest (epoch, seq) seen, and when it changed.
+    seen: (Option<(u64, u64)>, Instant),
+    /// Its pid can be checked in /proc (false for a plant in another pid namespace).
+    pid_visible: bool,
+    /// Its pid was gone at the last look (confirmed at the next, after one more drain).
+    vanished: bool,
+    /// Ok after its final status; Err(why) when it went without one.
+    gone: Option<Result<(), String>>,
+}
+
+/// A child process, or an external plant: after start-up the launcher treats both alike.
 struct Supervised {
     name: &'static str,
-    child: Child,
+    /// None for an external plant.
+    child: Option<Child>,
+    external: Option<External>,
+    /// The process id (an external plant's, from its status messages; 0 until one came).
+    pid: u32,
     exit: Option<std::process::ExitStatus>,
     signalled_by_us: bool,
     /// Its death is already in the report.
     recorded: bool,
 }
 
+/// True while `pid` is a process that has not exited.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit(')')
+            .next()
+            .is_some_and(|s| !s.starts_with(" Z"))
+    })
+}
+
 impl Supervised {
-    fn poll(&mut self) -> bool {
-        if self.exit.is_none() {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                self.exit = Some(status);
+    fn external(timeout: Duration) -> Self {
+        Self {
+            name: "plant",
+            child: None,
+            external: Some(External {
+                timeout,
+                seen: (None, Instant::now()),
+                pid_visible: false,
+                vanished: false,
+                gone: None,
+            }),
+            pid: 0,
+            exit: None,
+            signalled_by_us: false,
+            recorded: false,
+        }
+    }
+
+    /// An external plant: follows its epoch's status and liveness (no-op for a child).
+    fn watch(&mut self, last: Option<(u64, u64)>, plants: &HashMap<u32, PlantStatus>) {
+        let Some(x) = self.external.as_mut().filter(|x| x.gone.is_none()) else {
+            return;
+        };
+        if last != x.seen.0 {
+            x.seen = (last, Instant::now());
+        }
+        let status = last.and_then(|(epoch, _)| plants.values().find(|s| s.epoch == epoch));
+        if let Some(s) = status {
+            if s.final_status == 1 {
+                x.gone = Some(Ok(()));
+                return;
+            }
+            if self.pid != s.pid {
+                self.pid = s.pid;
+                x.pid_visible = alive(s.pid);
+                x.vanished = false;
+            } else if x.pid_visible && !alive(s.pid) {
+                if x.vanished {
+                    x.gone = Some(Err(format!(
+                        "the external plant (pid {}) ended without a final status",
+                        s.pid
+                    )));
+                }
+                x.vanished = true;
             }
         }
-        self.exit.is_some()
+        if x.gone.is_none() && x.seen.1.elapsed() > x.timeout {
+            x.gone = Some(Err(format!(
+                "the external plant published nothing for {} ms (plant.external-timeout-ms)",
+                x.timeout.as_millis()
+            )));
+        }
+    }
+
+    fn poll(&mut self) -> bool {
+        if let Some(child) = self.child.as_mut() {
+            if self.exit.is_none() {
+                if let Ok(Some(status)) = child.try_wait() {
+                    self.exit = Some(status);
+                }
+            }
+        }
+        self.ended()
+    }
+
+    /// It exited, or (external) it went.
+    fn ended(&self) -> bool {
+        self.exit.is_some() || self.external.as_ref().is_some_and(|x| x.gone.is_some())
+    }
+
+    /// It ended as a finished run does: exit status 0, or (external) its final status.
+    fn succeeded(&self) -> bool {
+        self.exit.is_some_and(|s| s.success())
+            || self
+                .external
+                .as_ref()
+                .is_some_and(|x| matches!(x.gone, Some(Ok(()))))
     }
 
     fn terminate(&mut self) {
-        if !self.poll() {
+        if !self.poll() && self.child.is_some() {
             self.signalled_by_us = true;
             // SAFETY: kill(2) on our own child's pid with SIGTERM.
-            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+            unsafe { libc::kill(self.pid as i32, libc::SIGTERM) };
         }
     }
 
-    /// Waits up to `grace` for the exit, then kills.
+    /// Waits up to `grace` for the exit, then kills (a child; an external plant is not ours).
     fn reap(&mut self, grace: Duration) {
+        if self.child.is_none() {
+            return;
+        }
         let start = Instant::now();
         while !self.poll() && start.elapsed() < grace {
             std::thread::sleep(Duration::from_millis(2));
         }
-        if !self.poll() {
+        if let Some(child) = self.child.as_mut().filter(|_| self.exit.is_none()) {
             self.signalled_by_us = true;
-            let _ = self.child.kill();
-            self.exit = self.child.wait().ok();
+            let _ = child.kill();
+            self.exit = child.wait().ok();
         }
     }
 
     fn record(&self, at_tick: Option<u64>) -> ChildExit {
         ChildExit {
             process: self.name,
-            pid: self.child.id(),
+            pid: self.pid,
             code: self.exit.and_then(|s| s.code()),
             signal: self.exit.and_then(|s| s.signal()),
             at_tick,
         }
     }
 
-    /// The exit in words, if it fails the run.
+    /// The end in words, if it fails the run.
     fn failure(&self) -> Option<String> {
+        if let Some(Some(Err(why))) = self.external.as_ref().map(|x| &x.gone) {
+            return Some(why.clone());
+        }
         let status = self.exit?;
         if status.success()
             || (self.signalled_by_us
@@ -152,9 +335,15 @@ impl Supervised {
     }
 }
 
+/// What the launcher starts: one of the workspace's daemons, or `plant.command`.
+enum Program {
+    Daemon(PathBuf),
+    Command(Vec<String>),
+}
+
 fn spawn(
     name: &'static str,
-    binary: &Path,
+    program: &Program,
     config_path: &Path,
     instance: &str,
     log_path: &Path,
@@ -168,7 +357,15 @@ fn spawn(
         path: log_path.display().to_string(),
         source,
     })?;
-    let mut command = Command::new(binary);
+    let mut command = match program {
+        Program::Daemon(binary) => Command::new(binary),
+        Program::Command(argv) => {
+            tracing::info!("starting the plant command {argv:?} (plant.command)");
+            let mut c = Command::new(&argv[0]);
+            c.args(&argv[1..]);
+            c
+        }
+    };
     command
         .arg("--config")
         .arg(config_path)
@@ -180,19 +377,67 @@ fn spawn(
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(log_err);
-    if let Some(level) = log_level {
-        command.arg("--log-level").arg(level);
+    match (log_level, program) {
+        (Some(level), Program::Daemon(_)) => {
+            command.arg("--log-level").arg(level);
+        }
+        // A plant command gets only what REPORT.md promises on its command line.
+        (Some(level), Program::Command(_)) => {
+            command.env("AFSMC_LOG_LEVEL", level);
+        }
+        (None, _) => {}
     }
-    let child = command
-        .spawn()
-        .map_err(|source| LaunchError::Spawn { name, source })?;
+    let child = command.spawn().map_err(|source| match program {
+        Program::Daemon(_) => LaunchError::Spawn { name, source },
+        Program::Command(argv) => LaunchError::PlantCommand {
+            argv: argv.clone(),
+            cwd: std::env::current_dir().map_or_else(|_| "?".into(), |d| d.display().to_string()),
+            source,
+        },
+    })?;
     Ok(Supervised {
         name,
-        child,
+        pid: child.id(),
+        child: Some(child),
+        external: None,
         exit: None,
         signalled_by_us: false,
         recorded: false,
     })
+}
+
+/// `plant.kind = "external"`: starts nothing and waits until a plant publishes on the
+/// instance's plant telemetry (a plant opens its ports before its start-up handshake).
+/// Stopped by a signal, it returns at once and the run ends as interrupted.
+fn wait_for_external_plant(
+    publishers: impl Fn() -> usize,
+    config: &Config,
+    config_path: &Path,
+    instance: &str,
+    stop: &AtomicBool,
+) -> Result<Supervised, LaunchError> {
+    let service = ServiceNames::new(instance).plant_telemetry;
+    let timeout = Duration::from_millis(config.plant.external_timeout_ms);
+    tracing::info!(
+        "plant.kind = \"external\": waiting up to {} ms for a plant on {service}; start it \
+         with --config {} --instance {instance}",
+        timeout.as_millis(),
+        config_path.display()
+    );
+    let start = Instant::now();
+    while publishers() == 0 && !stop.load(Ordering::Relaxed) {
+        if start.elapsed() >= timeout {
+            return Err(LaunchError::NoExternalPlant {
+                service,
+                waited_ms: start.elapsed().as_millis() as u64,
+                config: config_path.display().to_string(),
+                instance: instance.into(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tracing::info!("a plant appeared on {service}");
+    Ok(Supervised::external(timeout))
 }
 
 /// The children's latest status messages, one per process (a restart is another pid).
@@ -218,10 +463,17 @@ pub fn run_two_process(
     out: &Path,
     instance: &str,
     log_level: Option<&str>,
+    options: &LaunchOptions,
     stop: &AtomicBool,
 ) -> Result<LaunchOutcome, LaunchError> {
-    let controller_bin = binary_path("afsmc-controller")?;
-    let plant_bin = binary_path("plant-sim")?;
+    let controller_bin = Program::Daemon(binary_path("afsmc-controller")?);
+    // The one place the plant's kind matters; from start-up on, all three are supervised
+    // and reported alike.
+    let plant_program = match config.plant.kind {
+        PlantKind::Sim => Some(Program::Daemon(binary_path("plant-sim")?)),
+        PlantKind::Command => Some(Program::Command(config.plant.command.clone())),
+        PlantKind::External => None,
+    };
     let names = ServiceNames::new(instance);
 
     // The launcher's telemetry subscribers exist before the plant starts, so the plant's
@@ -260,13 +512,22 @@ pub fn run_two_process(
     )?;
 
     let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
-        let (binary, log) = match name {
-            "controller" => (&controller_bin, "controller.log"),
-            _ => (&plant_bin, "plant.log"),
+        let (program, log) = match (name, &plant_program) {
+            ("controller", _) => (&controller_bin, "controller.log"),
+            (_, Some(program)) => (program, "plant.log"),
+            (_, None) => {
+                return wait_for_external_plant(
+                    || plant_service.dynamic_config().number_of_publishers(),
+                    config,
+                    config_path,
+                    instance,
+                    stop,
+                )
+            }
         };
         spawn(
             name,
-            binary,
+            program,
             config_path,
             instance,
             &out.join(log),
@@ -284,25 +545,61 @@ pub fn run_two_process(
     };
 
     let ticks = tick_count(config.run.duration_s, config.timing.period_ns);
-    let mut plant_rows: Vec<PlantTelemetry> = Vec::with_capacity(ticks as usize + 1);
-    let mut controller_rows: Vec<ControllerTelemetry> = Vec::with_capacity(ticks as usize + 1);
-    let mut board = StatusBoard::default();
-    let drain = |plant_rows: &mut Vec<PlantTelemetry>,
-                 controller_rows: &mut Vec<ControllerTelemetry>,
-                 board: &mut StatusBoard| {
+    let realtime = config.run.mode == afsmc_common::Mode::Realtime;
+    let capacity = if options.keep_rows {
+        ticks as usize + 1
+    } else {
+        0
+    };
+    let mut collected = Collected {
+        keep_rows: options.keep_rows,
+        plant_rows: Vec::with_capacity(capacity),
+        controller_rows: Vec::with_capacity(capacity),
+        board: StatusBoard::default(),
+        timing: LoopTiming::new(realtime, config.timing.period_ns),
+        last: None,
+        lost_rows: 0,
+        fallen_at: None,
+    };
+    let drain = |c: &mut Collected| {
         while let Ok(Some(s)) = plant_rx.receive() {
-            plant_rows.push(*s);
+            c.add_plant(&s);
         }
         while let Ok(Some(s)) = controller_rx.receive() {
-            controller_rows.push(*s);
+            c.timing.add_controller(&s);
+            if c.keep_rows {
+                c.controller_rows.push(*s);
+            }
         }
         while let Ok(Some(s)) = controller_status_rx.receive() {
-            board.controller.insert(s.pid, *s);
+            c.board.controller.insert(s.pid, *s);
         }
         while let Ok(Some(s)) = plant_status_rx.receive() {
-            board.plant.insert(s.pid, *s);
+            c.board.plant.insert(s.pid, *s);
         }
     };
+    // The platform baseline: a timer probe on the loop's CPU with its policy, and the
+    // optional busy load of a soak.
+    let probe_stop = std::sync::Arc::new(AtomicBool::new(false));
+    let probe = realtime.then(|| {
+        let (stop, rt, period) = (
+            std::sync::Arc::clone(&probe_stop),
+            config.realtime.clone(),
+            config.timing.period_ns,
+        );
+        std::thread::spawn(move || run_probe(&rt, period, &stop))
+    });
+    let load: Vec<_> = (0..options.load_threads)
+        .map(|_| {
+            let stop = std::sync::Arc::clone(&probe_stop);
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        })
+        .collect();
 
     let mut faults = Faults::default();
     let sv = &config.supervision;
@@ -313,9 +610,9 @@ pub fn run_two_process(
     let mut failure = None;
     let mut safe_entries_seen = 0;
     loop {
-        drain(&mut plant_rows, &mut controller_rows, &mut board);
-        let last_tick = plant_rows.last().map(|r| r.seq);
-        let safe_entries = board.controller_sum(|c| c.safe_state_entries);
+        drain(&mut collected);
+        let last_tick = collected.last.map(|(_, seq)| seq);
+        let safe_entries = collected.board.controller_sum(|c| c.safe_state_entries);
         if safe_entries > safe_entries_seen {
             safe_entries_seen = safe_entries;
             faults.event(
@@ -331,8 +628,9 @@ pub fn run_two_process(
         // A child that ended: the plant finishing is the end of the run; anything else is
         // a death, which stops the run or, if configured, restarts the child.
         let mut died = None;
+        plant.watch(collected.last, &collected.board.plant);
         if plant.poll() {
-            if plant.exit.is_some_and(|s| s.success()) {
+            if plant.succeeded() {
                 break;
             }
             died = Some(0);
@@ -363,7 +661,7 @@ pub fn run_two_process(
             iox::remove_dead_nodes();
             let wait_until = Instant::now() + Duration::from_millis(backoff);
             while Instant::now() < wait_until && !stop.load(Ordering::Relaxed) {
-                drain(&mut plant_rows, &mut controller_rows, &mut board);
+                drain(&mut collected);
                 std::thread::sleep(Duration::from_millis(2));
             }
             let name = child.name;
@@ -383,7 +681,7 @@ pub fn run_two_process(
                 tick_time_s(done, config.timing.period_ns),
                 config.run.duration_s,
                 started.elapsed().as_secs_f64(),
-                board.plant_sum(|p| p.deadline_misses)
+                collected.board.plant_sum(|p| p.deadline_misses)
             );
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -391,10 +689,10 @@ pub fn run_two_process(
     // Stop whoever is left, then collect everything they published.
     plant.terminate();
     plant.reap(Duration::from_secs(3));
-    drain(&mut plant_rows, &mut controller_rows, &mut board);
+    drain(&mut collected);
     controller.terminate();
     controller.reap(Duration::from_secs(3));
-    drain(&mut plant_rows, &mut controller_rows, &mut board);
+    drain(&mut collected);
     drop((
         controller_rx,
         plant_rx,
@@ -410,9 +708,9 @@ pub fn run_two_process(
     drop(node);
     iox::remove_dead_nodes();
 
-    let last_tick = plant_rows.last().map(|r| r.seq);
+    let last_tick = collected.last.map(|(_, seq)| seq);
     for child in [&plant, &controller] {
-        if child.exit.is_some() && !child.recorded {
+        if child.ended() && !child.recorded {
             if let Some(why) = child.failure() {
                 faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
                 failure.get_or_insert(why);
@@ -428,7 +726,20 @@ pub fn run_two_process(
         );
     }
 
-    let (rows, lost_rows) = join(config, &plant_rows, &controller_rows);
+    probe_stop.store(true, Ordering::Relaxed);
+    let probe = probe.and_then(|t| t.join().ok());
+    for t in load {
+        let _ = t.join();
+    }
+    let Collected {
+        plant_rows,
+        controller_rows,
+        timing: loop_timing,
+        lost_rows,
+        fallen_at: fallen_in_telemetry,
+        ..
+    } = collected;
+    let rows = join(config, &plant_rows, &controller_rows);
     let mut fallen_at = None;
     for row in &rows {
         faults.count_row(row);
@@ -458,17 +769,25 @@ pub fn run_two_process(
             );
         }
     }
-    faults.safe_state_entries = board.controller_sum(|c| c.safe_state_entries);
-    let mut timing = timing_from(config, &plant_rows, &controller_rows);
+    if fallen_at.is_none() {
+        if let Some(k) = fallen_in_telemetry {
+            fallen_at = Some(k);
+            faults.event(k, event_kind::FALLEN, "|x1| passed limits.fallen-angle-rad");
+        }
+    }
+    faults.safe_state_entries = collected.board.controller_sum(|c| c.safe_state_entries);
+    let mut timing = loop_timing.timing(probe.as_ref().map(|p| &p.lateness));
     timing.lost_telemetry_rows = lost_rows;
-    timing.lost_samples = board.controller_sum(|c| c.lost);
-    timing.duplicate_samples =
-        board.controller_sum(|c| c.duplicates) + board.plant_sum(|p| p.duplicate_controls);
-    timing.out_of_order_samples =
-        board.controller_sum(|c| c.out_of_order) + board.plant_sum(|p| p.late_controls);
+    timing.lost_samples = collected.board.controller_sum(|c| c.lost);
+    timing.duplicate_samples = collected.board.controller_sum(|c| c.duplicates)
+        + collected.board.plant_sum(|p| p.duplicate_controls);
+    timing.out_of_order_samples = collected.board.controller_sum(|c| c.out_of_order)
+        + collected.board.plant_sum(|p| p.late_controls);
     Ok(LaunchOutcome {
         rows,
         timing,
+        loop_timing,
+        probe,
         faults,
         fallen_at,
         interrupted,
@@ -477,19 +796,12 @@ pub fn run_two_process(
 }
 
 /// Joins the plant's and the controller's telemetry by (epoch, seq); plant epochs are
-/// numbered 0, 1, … in the order they appear. Returns the rows and how many plant rows
-/// are missing (gaps in seq).
-fn join(
-    config: &Config,
-    plant: &[PlantTelemetry],
-    controller: &[ControllerTelemetry],
-) -> (Vec<Row>, u64) {
+/// numbered 0, 1, … in the order they appear.
+fn join(config: &Config, plant: &[PlantTelemetry], controller: &[ControllerTelemetry]) -> Vec<Row> {
     let by_key: HashMap<(u64, u64), &ControllerTelemetry> =
         controller.iter().map(|c| ((c.epoch, c.seq), c)).collect();
     let mut epochs: Vec<u64> = Vec::new();
     let mut rows = Vec::with_capacity(plant.len());
-    let mut lost = 0;
-    let mut previous: Option<(u64, u64)> = None;
     for p in plant {
         let index = match epochs.iter().position(|e| *e == p.epoch) {
             Some(i) => i,
@@ -498,12 +810,6 @@ fn join(
                 epochs.len() - 1
             }
         } as u64;
-        match previous {
-            Some((e, s)) if e == p.epoch && p.seq > s + 1 => lost += p.seq - s - 1,
-            None if p.seq > 0 => lost += p.seq,
-            _ => {}
-        }
-        previous = Some((p.epoch, p.seq));
         let c = by_key.get(&(p.epoch, p.seq));
         let controller_flags = c.map_or(0, |c| c.flags);
         let xd = config.reference.at(p.t_s).xd;
@@ -530,84 +836,5 @@ fn join(
             flags: p.flags | controller_flags,
         });
     }
-    (rows, lost)
-}
-
-/// Exact percentiles of a sample (nearest rank).
-pub fn stats(mut values: Vec<f64>) -> Option<Stats> {
-    if values.is_empty() {
-        return None;
-    }
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    let rank = |q: f64| values[(((q * n as f64).ceil() as usize).max(1) - 1).min(n - 1)];
-    Some(Stats {
-        count: n as u64,
-        min: values[0],
-        mean: values.iter().sum::<f64>() / n as f64,
-        p50: rank(0.5),
-        p90: rank(0.9),
-        p99: rank(0.99),
-        p999: rank(0.999),
-        max: values[n - 1],
-    })
-}
-
-fn timing_from(
-    config: &Config,
-    plant: &[PlantTelemetry],
-    controller: &[ControllerTelemetry],
-) -> Timing {
-    let realtime = config.run.mode == afsmc_common::Mode::Realtime;
-    let published: Vec<&PlantTelemetry> = plant
-        .iter()
-        .filter(|p| p.flags & flags::SKIPPED_TICK == 0)
-        .collect();
-    let misses: Vec<&PlantTelemetry> = plant
-        .iter()
-        .filter(|p| p.flags & flags::DEADLINE_MISS != 0)
-        .collect();
-    let lateness: Vec<f64> = published
-        .iter()
-        .map(|p| p.lateness_ns as f64 / 1e3)
-        .collect();
-    let period_error: Vec<f64> = published
-        .windows(2)
-        .filter(|w| w[1].seq == w[0].seq + 1 && w[1].epoch == w[0].epoch)
-        .map(|w| (w[1].lateness_ns - w[0].lateness_ns) as f64 / 1e3)
-        .collect();
-    Timing {
-        tick_lateness_us: if realtime { stats(lateness) } else { None },
-        period_error_us: if realtime { stats(period_error) } else { None },
-        round_trip_us: stats(
-            published
-                .iter()
-                .filter(|p| p.round_trip_ns > 0)
-                .map(|p| p.round_trip_ns as f64 / 1e3)
-                .collect(),
-        ),
-        state_age_us: stats(
-            controller
-                .iter()
-                .map(|c| c.state_age_ns as f64 / 1e3)
-                .collect(),
-        ),
-        compute_ns: stats(
-            controller
-                .iter()
-                .filter(|c| c.flags & flags::REJECTED_STATE == 0)
-                .map(|c| c.compute_ns as f64)
-                .collect(),
-        ),
-        probe_lateness_us: None,
-        loop_over_probe: None,
-        deadline_misses: misses.len() as u64,
-        first_miss_ticks: misses.iter().take(10).map(|p| p.seq).collect(),
-        worst_miss_tick: misses.iter().max_by_key(|p| p.lateness_ns).map(|p| p.seq),
-        overruns: plant
-            .iter()
-            .filter(|p| p.flags & flags::SKIPPED_TICK != 0)
-            .count() as u64,
-        ..Timing::default()
-    }
+    rows
 }

@@ -154,13 +154,12 @@ impl Afsmc {
         self.theta_h = theta_h;
     }
 
-    fn clip_theta(theta: &mut Basis, max: f64) -> bool {
+    /// Clips the used entries to ±max (the rest stay 0); branchless, so it vectorises.
+    fn clip_theta(theta: &mut Basis, rules: usize, max: f64) -> bool {
         let mut clipped = false;
-        for v in theta.iter_mut() {
-            if v.abs() > max {
-                *v = v.clamp(-max, max);
-                clipped = true;
-            }
+        for v in &mut theta.as_mut_slice()[..rules] {
+            clipped |= v.abs() > max;
+            *v = v.clamp(-max, max);
         }
         clipped
     }
@@ -188,10 +187,12 @@ impl Controller for Afsmc {
         if xi_eval.underflow || phi_eval.underflow {
             flag_bits |= flags::BASIS_UNDERFLOW;
         }
+        // Only the used entries: the 49-entry capacity costs ~35 ns per step otherwise.
+        let (nx, ns) = (self.fuzzy_basis.rules(), self.switching_basis.rules());
         let offset = if g.offset > 0.0 { g.offset } else { 0.0 };
-        let f_hat = self.theta_f.dot(&self.xi);
-        let g_hat = self.theta_g.dot(&self.xi) + offset;
-        let h_hat = self.theta_h.dot(&self.phi);
+        let f_hat = self.theta_f.rows(0, nx).dot(&self.xi.rows(0, nx));
+        let g_hat = self.theta_g.rows(0, nx).dot(&self.xi.rows(0, nx)) + offset;
+        let h_hat = self.theta_h.rows(0, ns).dot(&self.phi.rows(0, ns));
 
         let g_used = if g.projection && g_hat < g.g_min {
             flag_bits |= flags::PROJECTION;
@@ -223,11 +224,13 @@ impl Controller for Afsmc {
         } else {
             self.theta_g.axpy(theta_g_step, &self.xi, 1.0);
         }
-        self.theta_h.axpy(t * g.r3 * sf.s, &self.phi, 1.0);
+        self.theta_h
+            .rows_mut(0, ns)
+            .axpy(t * g.r3 * sf.s, &self.phi.rows(0, ns), 1.0);
         if g.projection {
-            let mut clipped = Self::clip_theta(&mut self.theta_f, g.theta_max);
-            clipped |= Self::clip_theta(&mut self.theta_g, g.theta_max);
-            clipped |= Self::clip_theta(&mut self.theta_h, g.theta_max);
+            let mut clipped = Self::clip_theta(&mut self.theta_f, nx, g.theta_max);
+            clipped |= Self::clip_theta(&mut self.theta_g, nx, g.theta_max);
+            clipped |= Self::clip_theta(&mut self.theta_h, ns, g.theta_max);
             if clipped {
                 flag_bits |= flags::PROJECTION;
             }

@@ -6,7 +6,14 @@
 //! - [`daemon`]: the `afsmc-controller` loop over iceoryx2;
 //! - [`inprocess`]: the closed loop in one process (the reference the IPC modes match);
 //! - [`launcher`]: the two-process run, supervision and the telemetry join;
+//! - [`soak`]: `afsmc soak`'s report;
+//! - [`timing`]: HDR histograms of the loop's timing and the timer probe;
 //! - [`record`]: per-tick rows, `telemetry.csv` and `report.json`;
+//! - [`plots`]: the run's PNG figures (the paper's figs. 4–6, s), the soak's histograms;
+//! - [`recording`]: `recording.mcap`, the run as JSON-schema MCAP channels;
+//! - [`report_md`]: `report.md`, the readable report with the figures embedded;
+//! - [`compare`]: `afsmc compare`, several runs overlaid and side by side with Table 1;
+//! - [`watch`]: `afsmc watch`, a read-only live view of a running instance;
 //! - [`tune`]: `afsmc tune`, the derivative-free search of the gains over SPEC.md's
 //!   scenarios, and the profile it writes.
 //!
@@ -20,12 +27,19 @@
 //! ```
 
 pub mod checkpoint;
+pub mod compare;
 pub mod daemon;
 pub mod inprocess;
 pub mod launcher;
 pub mod law;
+pub mod plots;
 pub mod record;
+pub mod recording;
+pub mod report_md;
+pub mod soak;
+pub mod timing;
 pub mod tune;
+pub mod watch;
 
 pub use inprocess::{run_inprocess, Outcome};
 pub use law::{Afsmc, AnyController, ControlOutput, Controller, Observation, Smc};

@@ -16,9 +16,10 @@
 //!   the noisy target; squared, so that a calm u costs next to nothing and chattering a
 //!   lot.
 //! - P_s: SPEC.md's share of u's power above 50 Hz (t ≥ 2 s), P0 = 1e-7, a tenth of the
-//!   `tuned` profile's limit: 0.4 at 1e-8, 10 at 1e-6, 63 for a u that chatters. Only in
-//!   scenarios without sensor noise: with noise on the state it measures the sensor,
-//!   which the total variation already prices.
+//!   `tuned` profile's limit: 0.4 at 1e-8, 10 at 1e-6, 63 for a u that chatters. Only
+//!   where the ideal u is smooth: not with sensor noise (P then measures the sensor, which
+//!   the total variation already prices) nor with a step disturbance (which asks for a
+//!   step in u).
 //! - n_s: the number of ticks after 0.5 s at which u was saturated.
 //! - D_s = 1e8·(2 − the fraction of the run completed) if the run diverged: the
 //!   pendulum fell, u or a metric was not finite, or a state sample was rejected. (A run
@@ -26,10 +27,13 @@
 //!   terms are then dropped.
 //!
 //! J = Σ_s c_s. The optimiser, argmin's Nelder–Mead, minimises ln J over log10 of each
-//! parameter (clamped to [`Parameter::bounds`]), from a seeded random simplex around the
-//! base configuration's values; when the simplex has converged it restarts around the
-//! best point with half the step, until the budget of evaluations is spent. The search
-//! is deterministic: the same options and seed give the same evaluations, bit for bit.
+//! parameter (clamped to [`Parameter::bounds`]). It explores first: up to four runs from
+//! the base configuration's values, each from its own seeded random simplex and with an
+//! equal share of half the budget (one run, unlimited, for a budget under 12·(n + 1) with
+//! n parameters), since one simplex may settle in a poor basin (from the `paper`
+//! profile's gains, a u that chatters at J ≈ 300 while the good basin has J ≈ 2). It then
+//! refines: it restarts around the best point found, halving the step at every restart,
+//! until the budget of evaluations is spent. The search is deterministic: the same options and seed give the same evaluations, bit for bit.
 //! The sensor noise of the `noisy` scenario is drawn from the configuration's `run.seed`,
 //! not from the tuner's seed, so every candidate meets the same noise.
 
@@ -38,6 +42,7 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::sync::atomic::AtomicBool;
 
+use afsmc_common::config::DisturbanceConfig;
 use afsmc_common::fuzzy::{BasisSpec, Membership};
 use afsmc_common::{flags, Config, Mode, Scenario};
 use argmin::core::{
@@ -62,7 +67,9 @@ pub const POWER_SHARE_SCALE: f64 = 1e-7;
 /// D of a diverged run, per unit of (2 − completed fraction).
 pub const DIVERGENCE_PENALTY: f64 = 1e8;
 /// The first simplex's step unless told otherwise, in decades of every parameter.
-pub const DEFAULT_STEP_DECADES: f64 = 1.0;
+pub const DEFAULT_STEP_DECADES: f64 = 2.0;
+/// Exploring runs at most.
+const MAX_STARTS: usize = 4;
 /// Restarts halve the step down to this.
 const MIN_STEP_DECADES: f64 = 0.05;
 /// Nelder–Mead has converged when the standard deviation of ln J over the simplex is below this.
@@ -258,7 +265,8 @@ pub enum TuneError {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScenarioScore {
     pub scenario: Scenario,
-    /// ITSE over 10 s; NaN if the run ended before 10 s.
+    /// ITSE over 10 s (over the whole run if the configured duration is shorter); NaN if
+    /// the pendulum fell before 10 s.
     pub itse_10s: f64,
     pub itse_20s: Option<f64>,
     /// Total variation of the applied u per second, t ≥ 2 s.
@@ -319,8 +327,10 @@ pub struct Progress<'a> {
     /// 1-based index of this evaluation.
     pub evaluation: usize,
     pub budget: usize,
-    /// How many restarts of Nelder–Mead came before this one.
-    pub restart: usize,
+    /// 0-based index of the Nelder–Mead run this evaluation belongs to.
+    pub run: usize,
+    /// The run explores from the base point (else it refines the best so far).
+    pub exploring: bool,
     pub parameters: &'a [Parameter],
     pub current: &'a Evaluation,
     pub best: &'a Evaluation,
@@ -338,7 +348,7 @@ pub struct TuneResult {
     pub best: Evaluation,
     /// Every evaluation, in order.
     pub evaluations: Vec<Evaluation>,
-    /// Nelder–Mead runs (1 + restarts).
+    /// Nelder–Mead runs (exploring and refining).
     pub runs: usize,
     /// The base configuration with the best values, projection and saturation on.
     pub config: Config,
@@ -363,7 +373,12 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
         .iter()
         .filter(|r| r.t > SATURATION_FREE_S && r.flags & flags::SATURATED != 0)
         .count() as u64;
-    let itse_10s = metrics.itse_10s.unwrap_or(f64::NAN);
+    let itse_10s = match (metrics.itse_10s, outcome.fallen_at) {
+        (Some(v), _) => v,
+        // A run shorter than 10 s (a quick search): ITSE over all of it.
+        (None, None) => itse_whole_run(config, &outcome.rows),
+        (None, Some(_)) => f64::NAN,
+    };
     let total_variation = metrics.u_total_variation_per_s.unwrap_or(f64::NAN);
     let ticks = afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns);
     let f = &outcome.faults;
@@ -383,10 +398,12 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
     };
     let power_share = metrics.u_power_share_above_50hz.unwrap_or(f64::NAN);
     let noise = &config.plant.sensor_noise;
-    let sensor_noise = noise.angle_std_rad > 0.0 || noise.rate_std_rad_s > 0.0;
+    let smooth = noise.angle_std_rad == 0.0
+        && noise.rate_std_rad_s == 0.0
+        && !matches!(config.plant.disturbance, DisturbanceConfig::Step { .. });
     let cost = match &diverged {
         None => {
-            let chattering = if sensor_noise || !power_share.is_finite() {
+            let chattering = if !smooth || !power_share.is_finite() {
                 0.0
             } else {
                 10.0 * (1.0 + power_share / POWER_SHARE_SCALE).log10()
@@ -413,6 +430,14 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
         diverged,
         cost,
     }
+}
+
+/// ∫ t·e² dt over every row, by the trapezoid rule (SPEC.md's ITSE, for a short run).
+fn itse_whole_run(config: &Config, rows: &[crate::record::Row]) -> f64 {
+    let h = config.period_s();
+    rows.windows(2)
+        .map(|w| 0.5 * h * (w[0].t * w[0].e * w[0].e + w[1].t * w[1].e * w[1].e))
+        .sum()
 }
 
 /// Runs `config` in every scenario, in parallel, in process, and scores each run.
@@ -467,7 +492,8 @@ struct Search<'a> {
     evaluations: Vec<Evaluation>,
     cache: HashMap<Vec<u64>, f64>,
     best: usize,
-    restart: usize,
+    run: usize,
+    exploring: bool,
     progress: &'a mut dyn FnMut(&Progress),
 }
 
@@ -513,7 +539,8 @@ impl Search<'_> {
         (self.progress)(&Progress {
             evaluation: index + 1,
             budget: self.options.budget,
-            restart: self.restart,
+            run: self.run,
+            exploring: self.exploring,
             parameters: &self.options.parameters,
             current: &self.evaluations[index],
             best: &self.evaluations[self.best],
@@ -544,11 +571,12 @@ impl CostFunction for Objective<'_, '_> {
 
 type NmState = IterState<Vec<f64>, (), (), (), (), f64>;
 
-/// Nelder–Mead that also stops when the budget of evaluations is spent.
+/// Nelder–Mead that also stops when its share of the budget is spent.
 struct WithinBudget<'s, 'a> {
     inner: NelderMead<Vec<f64>, f64>,
     search: &'s RefCell<Search<'a>>,
-    budget: usize,
+    /// Stop once this many evaluations (of the whole search) are done.
+    limit: usize,
 }
 
 impl<'s, 'a> Solver<Objective<'s, 'a>, NmState> for WithinBudget<'s, 'a> {
@@ -573,9 +601,9 @@ impl<'s, 'a> Solver<Objective<'s, 'a>, NmState> for WithinBudget<'s, 'a> {
     }
 
     fn terminate(&mut self, state: &NmState) -> TerminationStatus {
-        if self.search.borrow().evaluations.len() >= self.budget {
+        if self.search.borrow().evaluations.len() >= self.limit {
             return TerminationStatus::Terminated(TerminationReason::SolverExit(
-                "the budget of evaluations is spent".into(),
+                "this run's share of the budget is spent".into(),
             ));
         }
         <NelderMead<Vec<f64>, f64> as Solver<Objective<'s, 'a>, NmState>>::terminate(
@@ -656,39 +684,59 @@ pub fn tune(
         evaluations: Vec::with_capacity(options.budget),
         cache: HashMap::new(),
         best: 0,
-        restart: 0,
+        run: 0,
+        exploring: true,
         progress,
     });
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut center = start;
-    let mut step = options.step_decades;
+    let spent = || search.borrow().evaluations.len();
     let mut runs = 0;
-    loop {
-        let spent = search.borrow().evaluations.len();
-        // A restart re-uses the cached centre, so it needs n new evaluations at least.
-        if runs > 0 && spent + n + 1 > options.budget {
-            break;
-        }
+    let mut nelder_mead = |center: &[f64], step: f64, limit: usize| -> Result<(), TuneError> {
+        search.borrow_mut().run = runs;
         let solver = WithinBudget {
-            inner: NelderMead::new(simplex(&center, step, &mut rng))
+            inner: NelderMead::new(simplex(center, step, &mut rng))
                 .with_sd_tolerance(SD_TOLERANCE)
                 .map_err(|e| TuneError::Optimiser(e.to_string()))?,
             search: &search,
-            budget: options.budget,
+            limit,
         };
         Executor::new(Objective { search: &search }, solver)
             .configure(|state| state.max_iters(options.budget as u64))
             .run()
             .map_err(|e| TuneError::Optimiser(e.to_string()))?;
         runs += 1;
-        let mut s = search.borrow_mut();
-        s.restart = runs;
-        let best = &s.evaluations[s.best];
-        center = best.values.iter().map(|v| v.log10()).collect();
-        step = (step * 0.5).max(MIN_STEP_DECADES);
-        if s.evaluations.len() >= options.budget {
+        Ok(())
+    };
+    let best_point = || -> Vec<f64> {
+        let s = search.borrow();
+        s.evaluations[s.best]
+            .values
+            .iter()
+            .map(|v| v.log10())
+            .collect()
+    };
+
+    // Explore: runs from the base point, each with its own simplex and share.
+    let starts = (options.budget / (12 * (n + 1))).clamp(1, MAX_STARTS);
+    let share = options.budget / (2 * starts);
+    for _ in 0..starts {
+        let limit = if starts == 1 {
+            options.budget
+        } else {
+            (spent() + share).min(options.budget)
+        };
+        // Every run after the first re-uses the cached centre: n new evaluations at least.
+        if spent() + n > limit {
             break;
         }
+        nelder_mead(&start, options.step_decades, limit)?;
+    }
+    // Refine: restarts around the best point, halving the step.
+    search.borrow_mut().exploring = false;
+    let mut step = options.step_decades;
+    while spent() + n < options.budget {
+        step = (step * 0.5).max(MIN_STEP_DECADES);
+        nelder_mead(&best_point(), step, options.budget)?;
     }
     let s = search.into_inner();
     let best = s.evaluations[s.best].clone();
@@ -802,7 +850,7 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
     );
     let _ = writeln!(
         s,
-        "# (P_s: u's power share above 50 Hz; not where there is sensor noise) + saturated ticks after {SATURATION_FREE_S} s"
+        "# (P_s: u's power share above 50 Hz; not with sensor noise or a step in d) + saturated ticks after {SATURATION_FREE_S} s"
     );
     let _ = writeln!(
         s,
@@ -930,7 +978,8 @@ pub fn pareto_front(result: &TuneResult) -> Vec<&Evaluation> {
     front.into_iter().map(|(e, _)| e).collect()
 }
 
-/// The front as a table of at most `rows` rows (evenly spaced, both ends kept).
+/// The front as a table of about `rows` rows, spaced evenly in log(noisy TV), both ends
+/// and the chosen point kept.
 pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
     let mut s = String::new();
     if !result.scenarios.contains(&Scenario::Nominal)
@@ -963,13 +1012,34 @@ pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
         "cost J",
         names.join(" ")
     );
-    let picked: Vec<&Evaluation> = if front.len() <= rows || rows < 2 {
-        front
-    } else {
-        (0..rows)
-            .map(|i| front[i * (front.len() - 1) / (rows - 1)])
-            .collect()
+    let log_tv = |e: &Evaluation| {
+        e.score(Scenario::Noisy)
+            .map_or(0.0, |x| x.u_total_variation_per_s.max(1e-12).ln())
     };
+    let mut picked: Vec<&Evaluation> = if front.len() <= rows || rows < 2 {
+        front.clone()
+    } else {
+        let (lo, hi) = (log_tv(front[0]), log_tv(front[front.len() - 1]));
+        let mut p: Vec<&Evaluation> = (0..rows)
+            .filter_map(|i| {
+                let target = lo + (hi - lo) * i as f64 / (rows - 1) as f64;
+                front
+                    .iter()
+                    .min_by(|a, b| {
+                        (log_tv(a) - target)
+                            .abs()
+                            .total_cmp(&(log_tv(b) - target).abs())
+                    })
+                    .copied()
+            })
+            .collect();
+        p.dedup_by(|a, b| std::ptr::eq(*a, *b));
+        p
+    };
+    if !picked.iter().any(|e| e.values == result.best.values) {
+        picked.push(&result.best);
+        picked.sort_by(|a, b| log_tv(a).total_cmp(&log_tv(b)));
+    }
     for e in picked {
         let nominal = e.score(Scenario::Nominal).map_or(f64::NAN, |x| x.itse_10s);
         let noisy = e.score(Scenario::Noisy);
@@ -981,7 +1051,11 @@ pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
         let _ = writeln!(
             s,
             "{} {:>10} {:>12} {:>12} {:>10} {}",
-            if *e == result.best { "*" } else { " " },
+            if e.values == result.best.values {
+                "*"
+            } else {
+                " "
+            },
             sci(noisy.map_or(f64::NAN, |x| x.u_total_variation_per_s)),
             sci(nominal),
             sci(noisy.map_or(f64::NAN, |x| x.itse_10s)),
@@ -990,4 +1064,76 @@ pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_are_kept_to_four_significant_digits() {
+        assert_eq!(significant(3378.123456), 3378.0);
+        assert_eq!(significant(0.00123456), 0.001235);
+        assert_eq!(significant(25.8249), 25.82);
+    }
+
+    #[test]
+    fn parameters_and_scenarios_parse_by_their_names() {
+        for p in Parameter::ALL {
+            assert_eq!(p.name().parse::<Parameter>(), Ok(p));
+        }
+        assert!("k2".parse::<Parameter>().unwrap_err().contains("k1, r1"));
+        for s in Scenario::ALL {
+            assert_eq!(parse_scenario(s.name()), Ok(s));
+        }
+        assert!(parse_scenario("windy").is_err());
+    }
+
+    #[test]
+    fn a_width_parameter_scales_every_gaussian_of_its_basis() {
+        let mut config = Config::default();
+        let before = Parameter::StateWidth.get(&config);
+        Parameter::StateWidth.set(&mut config, 2.0 * before);
+        assert_eq!(Parameter::StateWidth.get(&config), 2.0 * before);
+        for input in &config.fuzzy.state_basis.inputs {
+            for t in &input.terms {
+                if let Membership::Gaussian { width, .. } = t.membership {
+                    assert!((width - 2.0 * before).abs() < 1e-15);
+                }
+            }
+        }
+        // The sigmoids of φ have no width; its one Gaussian (ZO) is scaled.
+        Parameter::SwitchingWidth.set(&mut config, 0.5);
+        assert_eq!(Parameter::SwitchingWidth.get(&config), 0.5);
+    }
+
+    #[test]
+    fn the_diff_keeps_only_changed_keys() {
+        let liu = to_table(&Config::default()).unwrap();
+        let mut c = Config::default();
+        c.controller.k1 = 7.0;
+        let d = diff(&to_table(&c).unwrap(), &liu);
+        assert_eq!(d.to_string().trim(), "[controller]\nk1 = 7.0");
+    }
+
+    #[test]
+    fn a_fallen_run_costs_more_than_any_run_that_stays_up() {
+        // Started at 1 rad with u clipped to ±0.001, gravity wins well within the second.
+        let mut config = Config::layered(Some("paper"), None).unwrap();
+        config.run.duration_s = 1.0;
+        config.plant.initial_angle_rad = 1.0;
+        config.controller.afsmc.saturation = true;
+        config.controller.afsmc.u_max = 1e-3;
+        let outcome = run_inprocess(&config, &AtomicBool::new(false)).unwrap();
+        let score = score_run(&config, &outcome);
+        assert!(outcome.fallen_at.is_some());
+        assert!(
+            score.diverged.as_deref().unwrap_or("").starts_with("fell"),
+            "{score:?}"
+        );
+        assert!(score.cost > DIVERGENCE_PENALTY);
+        // The bound of a run that stays within ±π/3 for 10 s: ITSE < 50·(π/3 + 0.1)².
+        let worst_itse = 50.0 * (std::f64::consts::FRAC_PI_3 + 0.1_f64).powi(2);
+        assert!(worst_itse / ITSE_SCALE < DIVERGENCE_PENALTY);
+    }
 }

@@ -20,7 +20,9 @@
 //!    over the whole `afsmc run` (start-up, CSV and report included); the round trip
 //!    percentiles come from `report.json`.
 //!
-//! The table shows both rates and their ratio against the target (lockstep ≥ 0.5 × bare).
+//! The bare round trip is measured before and after the loop; the table shows every rate
+//! and the ratio of lockstep to the faster bare measurement against the target
+//! (lockstep ≥ 0.5 × bare).
 //! The machine is shared: run it several times. `AFSMC_BENCH_BARE_S` (default 5) and
 //! `AFSMC_BENCH_LOCKSTEP` (default 120, seconds of simulated time) shorten a trial run.
 
@@ -55,11 +57,15 @@ fn main() {
     eprintln!("ipc_throughput: building the release binaries (once)");
     let bin_dir = integration_tests::bin_dir();
 
+    // The bare round trip runs before and after the loop; the ratio is taken against the
+    // faster of the two, the one other work on the machine disturbed least.
     eprintln!("ipc_throughput: bare iceoryx2 round trip for {bare_s} s");
-    let bare = bare_round_trip(bare_s);
+    let before = bare_round_trip(bare_s);
     eprintln!("ipc_throughput: lockstep run of {lockstep_s} s of simulated time");
     let lockstep = lockstep_run(bin_dir, lockstep_s);
-    print_table(&bare, &lockstep);
+    eprintln!("ipc_throughput: bare iceoryx2 round trip again for {bare_s} s");
+    let after = bare_round_trip(bare_s);
+    print_table(&[before, after], &lockstep);
 }
 
 fn env_number(name: &str, default: f64) -> f64 {
@@ -389,8 +395,8 @@ fn strip_ansi(line: &str) -> String {
     out
 }
 
-fn print_table(bare: &Bare, lockstep: &Lockstep) {
-    let bare_rate = bare.rate();
+fn print_table(bare: &[Bare], lockstep: &Lockstep) {
+    let bare_rate = bare.iter().map(Bare::rate).fold(0.0, f64::max);
     let process_rate = lockstep.ticks as f64 / lockstep.process_s;
     let loop_rate = lockstep.loop_s.map(|s| lockstep.ticks as f64 / s);
     println!();
@@ -399,15 +405,17 @@ fn print_table(bare: &Bare, lockstep: &Lockstep) {
         "{:<44} {:>12} {:>9} {:>9}",
         "", "per second", "p50 µs", "p99 µs"
     );
-    println!(
-        "{:<44} {:>12.0} {:>9.1} {:>9.1}   ({} round trips in {:.2} s)",
-        "bare iceoryx2 round trips",
-        bare_rate,
-        bare.p50_us,
-        bare.p99_us,
-        bare.round_trips,
-        bare.wall_s
-    );
+    for (b, when) in bare.iter().zip(["before", "after"]) {
+        println!(
+            "{:<44} {:>12.0} {:>9.1} {:>9.1}   ({} round trips in {:.2} s)",
+            format!("bare iceoryx2 round trips, {when} the loop"),
+            b.rate(),
+            b.p50_us,
+            b.p99_us,
+            b.round_trips,
+            b.wall_s
+        );
+    }
     match (loop_rate, lockstep.loop_s) {
         (Some(rate), Some(s)) => println!(
             "{:<44} {:>12.0} {:>9.1} {:>9.1}   ({} ticks in {:.2} s)",
@@ -443,7 +451,7 @@ fn print_table(bare: &Bare, lockstep: &Lockstep) {
         let ratio = rate / bare_rate;
         println!(
             "{:<44} {:>12.2}   target ≥ {TARGET_RATIO}: {}",
-            "ratio lockstep (loop) / bare",
+            "ratio lockstep (loop) / faster bare",
             ratio,
             verdict(ratio)
         );
@@ -451,7 +459,7 @@ fn print_table(bare: &Bare, lockstep: &Lockstep) {
     let ratio = process_rate / bare_rate;
     println!(
         "{:<44} {:>12.2}   target ≥ {TARGET_RATIO}: {}",
-        "ratio lockstep (whole run) / bare",
+        "ratio lockstep (whole run) / faster bare",
         ratio,
         verdict(ratio)
     );

@@ -1,0 +1,600 @@
+//! Hardware in the loop: the reference Python plant (`integration-tests/hil/plant.py`, PyPI
+//! `iceoryx2` 0.10.0) replaces `plant-sim` through `plant.kind = "command"` or
+//! `"external"`, and the controller, which is not told, tracks the same and guards itself
+//! the same.
+//!
+//! The Python environment is made here, pinned, under `target/hil-venv` (once per build
+//! tree). When it cannot be made the tests fail and say why; they never skip.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::os::fd::AsRawFd as _;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus};
+use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::time::{Duration, Instant};
+
+use integration_tests::{
+    assert_nothing_left, bin, instance, report, run_afsmc, scratch, start_afsmc, telemetry_lines,
+    wait_for_child, workspace_root, Guard,
+};
+use serde_json::Value;
+
+const BOUND: Duration = Duration::from_secs(300);
+
+/// Lockstep: the same model, the same classical RK4 step, the same IEEE-754 operations in
+/// the same order and the same libm: the figures are equal to the bit (measured: 0, and
+/// telemetry.csv identical). The bound leaves room for a libm that rounds sin/cos another
+/// way (one ulp on every f and g moved the figures by ≤ 1.3e-15) and for another
+/// fourth-order integrator (RK4 with 10 substeps instead of 1 moved them by ≤ 1.7e-10);
+/// a wrong model or a wrong actuation would be orders of magnitude outside it.
+const LOCKSTEP_RELATIVE: f64 = 1e-9;
+/// Realtime: identical up to the first missed tick; a miss holds u one tick (a stall holds
+/// it for the ticks skipped). Measured on a loaded 2-vCPU VM: 26–270 misses in 10 s moved
+/// ITSE by 0.2–1.3 % (plant-sim: 36 misses, 1.9 %).
+const REALTIME_RELATIVE: f64 = 0.10;
+
+/// One run at a time: realtime runs must not share the CPUs with each other.
+fn serial() -> MutexGuard<'static, ()> {
+    static SERIAL: Mutex<()> = Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The interpreter of `target/hil-venv`, with `integration-tests/hil/requirements.txt`
+/// installed. Made once per build tree: a lock file keeps parallel test processes from
+/// racing, and a copy of the requirements inside says it is complete and current.
+fn python() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| {
+        let target = workspace_root().join("target");
+        let venv = target.join("hil-venv");
+        let requirements = workspace_root().join("integration-tests/hil/requirements.txt");
+        let wanted = std::fs::read_to_string(&requirements).expect("requirements.txt");
+        std::fs::create_dir_all(&target).unwrap();
+        let lock = std::fs::File::create(target.join("hil-venv.lock")).unwrap();
+        // SAFETY: flock(2) on a descriptor owned by `lock`; closing it releases the lock.
+        let locked = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+        assert_eq!(locked, 0, "cannot lock target/hil-venv.lock");
+        let marker = venv.join("afsmc-requirements.txt");
+        let python = venv.join("bin").join("python3");
+        if std::fs::read_to_string(&marker).ok() != Some(wanted.clone()) || !python.is_file() {
+            make_venv(&venv, &requirements);
+            std::fs::write(&marker, &wanted).unwrap();
+        }
+        drop(lock);
+        python
+    })
+}
+
+fn make_venv(venv: &Path, requirements: &Path) {
+    let base = std::env::var("AFSMC_PYTHON").unwrap_or_else(|_| "python3".into());
+    let _ = std::fs::remove_dir_all(venv);
+    let step = |what: &str, command: &mut Command| {
+        let out = command.output().unwrap_or_else(|e| {
+            panic!(
+                "the HIL tests need Python 3.11 or newer to make target/hil-venv: cannot run \
+                 {command:?} ({what}): {e}; install python3 with its venv module, or set \
+                 AFSMC_PYTHON to an interpreter"
+            )
+        });
+        assert!(
+            out.status.success(),
+            "the HIL tests cannot make their Python environment target/hil-venv: {what} \
+             failed ({}):\n{}{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    step(
+        "Python 3.11 or newer is needed (tomllib); this one is",
+        Command::new(&base).args([
+            "-c",
+            "import sys; print(sys.version); sys.exit(sys.version_info < (3, 11))",
+        ]),
+    );
+    step(
+        "python3 -m venv (on Debian/Ubuntu: apt install python3-venv)",
+        Command::new(&base).args(["-m", "venv"]).arg(venv),
+    );
+    step(
+        "pip install -r integration-tests/hil/requirements.txt (wheels from PyPI)",
+        Command::new(venv.join("bin").join("python3"))
+            .args(["-m", "pip", "install", "--disable-pip-version-check"])
+            .args(["--no-input", "--only-binary", ":all:", "-r"])
+            .arg(requirements),
+    );
+}
+
+/// A configuration file: `extra`, with the Python plant as the plant when `python_plant`.
+fn config(dir: &Path, python_plant: bool, extra: &str) -> String {
+    let plant = workspace_root().join("integration-tests/hil/plant.py");
+    let mut text = String::new();
+    if python_plant {
+        // Dotted keys before any table, so `extra` may open tables of its own.
+        text += &format!(
+            "plant.kind = \"command\"\nplant.command = [{:?}, {:?}]\n",
+            python().display().to_string(),
+            plant.display().to_string()
+        );
+    }
+    text += extra;
+    let path = dir.join(if python_plant {
+        "python.toml"
+    } else {
+        "sim.toml"
+    });
+    std::fs::write(&path, text).unwrap();
+    path.display().to_string()
+}
+
+/// Runs `afsmc run` to success with the Python plant or plant-sim; returns the run folder.
+fn run(name: &str, python_plant: bool, mode: &str, duration: &str, extra: &str) -> PathBuf {
+    let dir = scratch(name);
+    let cfg = config(&dir, python_plant, extra);
+    let inst = instance(name);
+    let out = dir.join("out").display().to_string();
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--mode",
+        mode,
+        "--duration",
+        duration,
+        "--instance",
+        &inst,
+        "--out",
+        &out,
+    ];
+    let (status, text) = run_afsmc(&args, &inst, BOUND);
+    assert_run_succeeded(status, &text, Path::new(&out));
+    assert_nothing_left(&inst);
+    PathBuf::from(out)
+}
+
+fn assert_run_succeeded(status: ExitStatus, text: &str, out: &Path) {
+    assert!(
+        status.success(),
+        "afsmc failed: {status}\n{text}\nplant.log:\n{}",
+        std::fs::read_to_string(out.join("plant.log")).unwrap_or_default()
+    );
+}
+
+/// Each tracking figure both reports have: (name, plant-sim's, Python's, |relative difference|).
+fn tracking(reference: &Value, python: &Value) -> Vec<(String, f64, f64, f64)> {
+    let figures = reference["tracking"].as_object().unwrap();
+    figures
+        .iter()
+        .filter_map(|(key, a)| {
+            let (a, b) = (a.as_f64()?, python["tracking"][key].as_f64()?);
+            let relative = if a == b {
+                0.0
+            } else {
+                (b - a).abs() / a.abs().max(b.abs())
+            };
+            Some((key.clone(), a, b, relative))
+        })
+        .collect()
+}
+
+fn print_tracking(title: &str, figures: &[(String, f64, f64, f64)]) {
+    println!(
+        "{title}\n  {:<26} {:>24} {:>24} {:>10}",
+        "figure", "plant-sim", "Python", "|Δ|/|x|"
+    );
+    for (key, a, b, relative) in figures {
+        println!("  {key:<26} {a:>24e} {b:>24e} {relative:>10.2e}");
+    }
+}
+
+/// The first line where two telemetry files differ (0 is the header).
+fn first_difference(a: &[String], b: &[String]) -> Option<usize> {
+    (0..a.len().max(b.len())).find(|&i| a.get(i) != b.get(i))
+}
+
+#[test]
+fn the_python_plant_in_lockstep_tracks_like_plant_sim() {
+    let _one = serial();
+    let python = python();
+    let reference = run("hil-lock-sim", false, "lockstep", "10", "");
+    // The built-in profile, as docs/hil.md runs it: from the workspace root.
+    let dir = scratch("hil-lock-py");
+    let inst = instance("hil-lock-py");
+    let out = dir.join("out");
+    let mut command = Command::new(bin("afsmc"));
+    command
+        .current_dir(workspace_root())
+        .args(["run", "--profile", "hil-python", "--mode", "lockstep"])
+        .args(["--duration", "10", "--instance", &inst, "--out"])
+        .arg(&out)
+        .env("NO_COLOR", "1")
+        .stdout(std::fs::File::create(dir.join("afsmc.out")).unwrap())
+        .stderr(std::fs::File::create(dir.join("afsmc.err")).unwrap());
+    let started = Instant::now();
+    let mut afsmc = Guard::spawn(command, &inst);
+    let status = afsmc.wait(BOUND);
+    let elapsed = started.elapsed();
+    drop(afsmc);
+    let text = std::fs::read_to_string(dir.join("afsmc.err")).unwrap_or_default();
+    assert_run_succeeded(status, &text, &out);
+    assert_nothing_left(&inst);
+    assert!(python.is_file());
+
+    let (r, p) = (report(&reference), report(&out));
+    assert_eq!(p["profile"], "hil-python");
+    assert_eq!(p["config"]["plant"]["kind"], "command");
+    assert_eq!(p["ticks"], r["ticks"]);
+    assert_eq!(p["timing"]["deadline_misses"], 0, "{}", p["timing"]);
+    let figures = tracking(&r, &p);
+    print_tracking("lockstep, 10 s, liu, nominal", &figures);
+    assert!(figures.len() >= 7, "{figures:?}");
+    for (key, a, b, relative) in &figures {
+        // The share of u's power above 50 Hz is ~1e-15 here: a share, compared absolutely.
+        let ok = if key == "u_power_share_above_50hz" {
+            (a - b).abs() <= LOCKSTEP_RELATIVE
+        } else {
+            *relative <= LOCKSTEP_RELATIVE
+        };
+        assert!(
+            ok,
+            "{key}: plant-sim {a:e}, Python {b:e} (relative {relative:e})"
+        );
+    }
+    let (lr, lp) = (telemetry_lines(&reference), telemetry_lines(&out));
+    assert_eq!(lr.len(), lp.len(), "every tick has a row");
+    let differing = (0..lr.len()).filter(|&i| lr[i] != lp[i]).count();
+    println!(
+        "  telemetry.csv rows that differ: {differing} of {} (first: {:?}); Python run took {:.2} s \
+         of wall time for {} ticks",
+        lr.len() - 1,
+        first_difference(&lr, &lp),
+        elapsed.as_secs_f64(),
+        lp.len() - 1
+    );
+    println!(
+        "  round trip (µs), Python plant, lockstep: {}",
+        p["timing"]["round_trip_us"]
+    );
+}
+
+#[test]
+fn the_python_plant_in_realtime_tracks_like_plant_sim_up_to_its_misses() {
+    let _one = serial();
+    python();
+    let reference = run("hil-rt-ref", false, "lockstep", "10", "");
+    let out = run("hil-rt-py", true, "realtime", "10", "");
+    let (r, p) = (report(&reference), report(&out));
+    let timing = &p["timing"];
+    let misses = timing["deadline_misses"].as_u64().unwrap();
+    println!(
+        "realtime, 10 s, Python plant: {misses} deadline misses ({} skipped ticks), {} safe-state \
+         entries\n  round trip (µs): {}\n  tick lateness (µs): {}",
+        timing["overruns"],
+        p["faults"]["safe_state_entries"],
+        timing["round_trip_us"],
+        timing["tick_lateness_us"]
+    );
+    // Every tick is accounted for: answered in time, or missed.
+    assert_eq!(
+        timing["round_trip_us"]["count"].as_u64().unwrap() + misses,
+        10_001,
+        "{timing}"
+    );
+    // Equal to the lockstep run of plant-sim up to the first reported miss.
+    let (lr, lp) = (telemetry_lines(&reference), telemetry_lines(&out));
+    assert_eq!(lr.len(), lp.len(), "every tick has a row, missed or not");
+    let first_miss = timing["first_miss_ticks"]
+        .as_array()
+        .unwrap()
+        .first()
+        .and_then(Value::as_u64);
+    assert_eq!(first_miss.is_some(), misses > 0);
+    match (first_difference(&lr, &lp).map(|i| i as u64 - 1), first_miss) {
+        (None, _) => {}
+        (Some(k), Some(m)) => assert!(k >= m, "tick {k} differs before the first miss {m}"),
+        (Some(k), None) => panic!("tick {k} differs but the report names no miss"),
+    }
+    let figures = tracking(&r, &p);
+    print_tracking(
+        "realtime Python plant against lockstep plant-sim, 10 s, liu, nominal",
+        &figures,
+    );
+    for key in ["itse_10s", "ise_10s", "iae_10s", "max_abs_e_after_2s"] {
+        let (_, a, b, relative) = figures.iter().find(|f| f.0 == key).unwrap();
+        assert!(
+            *relative
+                <= if misses == 0 {
+                    LOCKSTEP_RELATIVE
+                } else {
+                    REALTIME_RELATIVE
+                },
+            "{key}: plant-sim {a:e}, Python {b:e} (relative {relative:e}) with {misses} misses"
+        );
+    }
+}
+
+#[test]
+fn the_controller_rejects_bad_states_from_the_python_plant_as_from_plant_sim() {
+    let _one = serial();
+    python();
+    // Dropped states and NaN states; a rejected state gets no answer, so the lockstep
+    // timeout is short.
+    let faults = "[faults]\ndrop-state-every = 500\nnan-state-every = 700\n\
+                  [timing]\nlockstep-timeout-ms = 100\n";
+    let sim = run("hil-bad-sim", false, "lockstep", "2", faults);
+    let py = run("hil-bad-py", true, "lockstep", "2", faults);
+    let (rs, rp) = (report(&sim), report(&py));
+    assert_eq!(rp["faults"]["rejected_samples"], 2, "{}", rp["faults"]);
+    for (section, key) in [
+        ("faults", "rejected_samples"),
+        ("faults", "events"),
+        ("timing", "deadline_misses"),
+        ("timing", "lost_samples"),
+        ("timing", "first_miss_ticks"),
+    ] {
+        assert_eq!(rp[section][key], rs[section][key], "{section}.{key}");
+    }
+    assert_eq!(telemetry_lines(&sim), telemetry_lines(&py));
+}
+
+#[test]
+fn a_stalled_python_plant_puts_the_controller_in_its_safe_state() {
+    let _one = serial();
+    python();
+    // 50 ms without a state, ten times the watchdog.
+    let stall = "[faults]\nstall-plant-at-tick = 1000\nstall-plant-ms = 50\n";
+    let out = run("hil-stall-py", true, "realtime", "3", stall);
+    let r = report(&out);
+    assert!(
+        r["faults"]["safe_state_entries"].as_u64().unwrap() >= 1,
+        "{}",
+        r["faults"]
+    );
+    let events = r["faults"]["events"].as_array().unwrap();
+    let at = |kind: &str| {
+        events
+            .iter()
+            .filter(|e| e["kind"] == kind)
+            .map(|e| e["tick"].as_u64().unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert!(at("injected-fault").contains(&1000), "{events:?}");
+    assert!(at("safe-state").iter().any(|&k| k >= 1000), "{events:?}");
+    // The ticks the stall overran were skipped, each a miss with the fallback.
+    assert!(
+        r["timing"]["overruns"].as_u64().unwrap() >= 40,
+        "{}",
+        r["timing"]
+    );
+}
+
+#[test]
+fn an_external_plant_is_waited_for_and_reported_like_a_child() {
+    let _one = serial();
+    let python = python();
+    let reference = run("hil-ext-ref", false, "lockstep", "2", "");
+    let dir = scratch("hil-ext");
+    let cfg = config(&dir, false, "[plant]\nkind = \"external\"\n");
+    let inst = instance("hil-ext");
+    let out = dir.join("out");
+    let out_text = out.display().to_string();
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--mode",
+        "lockstep",
+        "--duration",
+        "2",
+    ];
+    let (mut afsmc, log) = start_afsmc(
+        &[&args[..], &["--instance", &inst, "--out", &out_text]].concat(),
+        &inst,
+    );
+    // The launcher started only the controller; the plant is ours, started by hand.
+    let controller = wait_for_child(afsmc.pid(), "afsmc-controller", Duration::from_secs(20));
+    let config_toml = out.join("config.toml");
+    let mut plant = Command::new(python);
+    plant
+        .arg(workspace_root().join("integration-tests/hil/plant.py"))
+        .arg("--config")
+        .arg(&config_toml)
+        .arg("--instance")
+        .arg(&inst)
+        .stderr(std::fs::File::create(dir.join("plant.err")).unwrap());
+    let mut plant = Guard::spawn(plant, &inst);
+    let plant_status = plant.wait(BOUND);
+    let status = afsmc.wait(BOUND);
+    drop((plant, afsmc));
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(
+        plant_status.success(),
+        "{}",
+        std::fs::read_to_string(dir.join("plant.err")).unwrap()
+    );
+    assert_run_succeeded(status, &text, &out);
+    assert!(controller > 0);
+    assert!(
+        text.contains("plant.kind = \"external\": waiting"),
+        "{text}"
+    );
+    assert_nothing_left(&inst);
+    assert_eq!(telemetry_lines(&reference), telemetry_lines(&out));
+    let r = report(&out);
+    assert_eq!(r["config"]["plant"]["kind"], "external");
+    assert!(r["faults"]["child_exits"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|e| e["process"] != "plant" || e["signal"].is_null()));
+}
+
+#[test]
+fn no_external_plant_fails_the_run_naming_the_key() {
+    let dir = scratch("hil-ext-none");
+    let cfg = config(
+        &dir,
+        false,
+        "[plant]\nkind = \"external\"\nexternal-timeout-ms = 300\n",
+    );
+    let inst = instance("hil-ext-none");
+    let out = dir.join("out").display().to_string();
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--mode",
+        "lockstep",
+        "--instance",
+        &inst,
+        "--out",
+        &out,
+    ];
+    let (status, text) = run_afsmc(&args, &inst, BOUND);
+    assert_eq!(status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("no plant appeared")
+            && text.contains("plant.external-timeout-ms")
+            && text.contains(&format!("--instance {inst}")),
+        "{text}"
+    );
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn a_plant_command_that_cannot_start_fails_the_run_naming_the_key() {
+    let dir = scratch("hil-cmd-missing");
+    let cfg = dir.join("missing.toml");
+    std::fs::write(
+        &cfg,
+        "[plant]\nkind = \"command\"\ncommand = [\"/nonexistent/rig-bridge\", \"--fast\"]\n",
+    )
+    .unwrap();
+    let inst = instance("hil-cmd-missing");
+    let out = dir.join("out").display().to_string();
+    let cfg = cfg.display().to_string();
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--mode",
+        "lockstep",
+        "--instance",
+        &inst,
+        "--out",
+        &out,
+    ];
+    let (status, text) = run_afsmc(&args, &inst, BOUND);
+    assert_eq!(status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("cannot start the plant command") && text.contains("plant.command"),
+        "{text}"
+    );
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn a_stopped_run_stops_the_python_plant_and_it_leaves_nothing_behind() {
+    let _one = serial();
+    python();
+    let dir = scratch("hil-stop");
+    let cfg = config(&dir, true, "");
+    let inst = instance("hil-stop");
+    let out = dir.join("out");
+    let out_text = out.display().to_string();
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--mode",
+        "realtime",
+        "--duration",
+        "60",
+        "--instance",
+        &inst,
+        "--out",
+        &out_text,
+    ];
+    let (mut afsmc, log) = start_afsmc(&args, &inst);
+    wait_for_child(afsmc.pid(), "python3", Duration::from_secs(20));
+    // Stop it once the plant is ticking.
+    let started = Instant::now();
+    while !std::fs::read_to_string(out.join("plant.log"))
+        .unwrap_or_default()
+        .contains("running")
+    {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the plant never ran"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    afsmc.signal(libc::SIGTERM);
+    let status = afsmc.wait(BOUND);
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert_eq!(status.code(), Some(143), "{text}");
+    let r = report(&out);
+    assert_eq!(r["interrupted"], true);
+    let plant_log = std::fs::read_to_string(out.join("plant.log")).unwrap();
+    assert!(plant_log.contains("stopped by a signal"), "{plant_log}");
+    assert!(!plant_log.contains("Traceback"), "{plant_log}");
+    drop(afsmc);
+    assert_nothing_left(&inst);
+}
+
+/// The plant alone, on a complete configuration whose start-up timeout is `timeout_ms`.
+fn plant_alone(dir: &Path, inst: &str, timeout_ms: u64) -> Guard {
+    let mut config = afsmc_common::Config::default();
+    config.run.mode = afsmc_common::Mode::Lockstep;
+    config.timing.startup_timeout_ms = timeout_ms;
+    let path = dir.join("config.toml");
+    std::fs::write(&path, config.to_toml()).unwrap();
+    let mut plant = Command::new(python());
+    plant
+        .arg(workspace_root().join("integration-tests/hil/plant.py"))
+        .env("AFSMC_CONFIG", &path)
+        .env("AFSMC_INSTANCE", inst)
+        .stderr(std::fs::File::create(dir.join("plant.err")).unwrap());
+    Guard::spawn(plant, inst)
+}
+
+#[test]
+fn the_python_plant_deletes_its_iceoryx2_objects_when_it_fails_or_is_stopped() {
+    let _one = serial();
+    let dir = scratch("hil-alone");
+    // Nobody connects: it fails after its start-up timeout, naming what is missing.
+    let inst = instance("hil-alone-timeout");
+    let mut plant = plant_alone(&dir, &inst, 300);
+    let status = plant.wait(BOUND);
+    let err = std::fs::read_to_string(dir.join("plant.err")).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no tick published: after")
+            && err.contains("the controller")
+            && err.contains("telemetry subscriber"),
+        "{err}"
+    );
+    // Checked before the guard cleans dead nodes: the plant left nothing itself.
+    assert_nothing_left(&inst);
+    drop(plant);
+    // Stopped by SIGTERM while it waits for its peers.
+    let inst = instance("hil-alone-term");
+    let mut plant = plant_alone(&dir, &inst, 60_000);
+    let started = Instant::now();
+    while afsmc_common::iox::instance_resources(&inst).is_empty() {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the plant never opened its services"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    plant.signal(libc::SIGTERM);
+    let status = plant.wait(BOUND);
+    let err = std::fs::read_to_string(dir.join("plant.err")).unwrap();
+    assert_eq!(status.code(), Some(143), "{err}");
+    assert_nothing_left(&inst);
+    drop(plant);
+}
