@@ -1,20 +1,88 @@
 //! The plant side of the protocol, as a library: what `plant-sim` uses to speak to the
-//! controller, and what a Rust hardware-in-the-loop bridge can use unchanged.
+//! controller, and what a Rust hardware-in-the-loop bridge can use unchanged
+//! (docs/hil.md §3, docs/wire.md §5).
+//!
+//! A bridge's whole loop, with the rig stubbed as `read_sensors` and `write_actuator`
+//! (`delay-ticks` = 0, realtime; `plant-sim/src/main.rs` adds lockstep, one tick of
+//! delay, skipped ticks and the status every second):
 //!
 //! ```no_run
+//! use std::sync::atomic::AtomicBool;
 //! use std::time::Duration;
 //! use afsmc_common::plant_port::{PlantPort, Take};
+//! use afsmc_common::time::{tick_count, tick_time_s};
+//! use afsmc_common::wire::{PlantStatus, PlantTelemetry, WIRE_VERSION};
+//! use afsmc_common::{flags, iox, Actuation, Config};
+//! # fn read_sensors() -> (f64, f64) { (0.05, 0.0) }
+//! # fn write_actuator(_u: f64) {}
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! let stop = std::sync::atomic::AtomicBool::new(false);
-//! let mut port = PlantPort::open("demo", 1_000_000, 42)?;
-//! port.wait_for_peers(Duration::from_secs(10), &stop)?;
-//! let published = port.publish_state(0, 0.0, 0.05, 0.0, 0)?;
-//! match port.take_control(0, published + 800_000, &stop)? {
-//!     Take::Control { input, received_ns } => println!("u = {} after {} ns", input.u, received_ns - published),
-//!     Take::Missed | Take::Interrupted => println!("no control in time: apply the fallback"),
+//! // A bridge reads the run's config.toml: Config::layered(None, Some(&ConfigFile::read(..)?)).
+//! let config = Config::default();
+//! let (instance, period_ns, epoch) = ("demo", config.timing.period_ns, 42);
+//! let stop = AtomicBool::new(false); // raised by SIGINT / SIGTERM (e.g. signal-hook)
+//! let mut port = PlantPort::open(instance, period_ns, epoch)?;
+//! port.wait_for_peers(Duration::from_millis(config.timing.startup_timeout_ms), &stop)?;
+//! let mut actuation = Actuation::new(config.timing.delay_ticks, config.timing.fallback);
+//! let ticks = tick_count(config.run.duration_s, period_ns);
+//! let mut misses = 0;
+//! let start = iox::monotonic_ns() + 2 * period_ns;
+//! for k in 0..=ticks {
+//!     let deadline = start + k * period_ns;
+//!     iox::sleep_until_ns(deadline);
+//!     let lateness_ns = iox::monotonic_ns() as i64 - deadline as i64;
+//!     let (x1, x2) = read_sensors();
+//!     let t_s = tick_time_s(k, period_ns);
+//!     let published = port.publish_state(k, t_s, x1, x2, 0)?;
+//!     let control_deadline = published + config.timing.control_deadline_ns;
+//!     let (answer, round_trip_ns) = match port.take_control(k, control_deadline, &stop)? {
+//!         Take::Control { input, received_ns } => {
+//!             (Some(input.u), received_ns.saturating_sub(input.state_publish_ns))
+//!         }
+//!         Take::Missed | Take::Interrupted => (None, 0),
+//!     };
+//!     let applied = actuation.apply(k, answer); // the fallback when it missed
+//!     write_actuator(applied.u);
+//!     misses += u64::from(applied.missed);
+//!     let row = PlantTelemetry {
+//!         epoch,
+//!         seq: k,
+//!         t_s,
+//!         x1_rad: x1,
+//!         x2_rad_s: x2,
+//!         // What a rig without a model does not know (the plots skip NaN).
+//!         f: f64::NAN,
+//!         g: f64::NAN,
+//!         d: f64::NAN,
+//!         u_applied: applied.u,
+//!         u_received: answer.unwrap_or(f64::NAN),
+//!         round_trip_ns,
+//!         lateness_ns,
+//!         flags: if applied.missed { flags::DEADLINE_MISS } else { 0 },
+//!         wire_version: WIRE_VERSION,
+//!     };
+//!     port.publish_telemetry(row, false, Duration::ZERO, &stop)?;
+//!     // … and a PlantStatus (final_status 0) at least once a second.
 //! }
+//! let c = port.counters;
+//! port.publish_status(PlantStatus {
+//!     pid: std::process::id(),
+//!     wire_version: WIRE_VERSION,
+//!     final_status: 1,
+//!     epoch,
+//!     ticks: ticks + 1,
+//!     deadline_misses: misses,
+//!     duplicate_controls: c.duplicates,
+//!     late_controls: c.late,
+//!     other_epoch_controls: c.other_epoch,
+//!     safe_state_controls: c.safe_state,
+//!     wrong_version_controls: c.wrong_version,
+//!     ..PlantStatus::default()
+//! })?;
 //! # Ok(()) }
 //! ```
+//!
+//! [`PlantPort`] holds iceoryx2 `ipc` ports, which are not `Send`: open and use it on the
+//! thread that runs the tick.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;

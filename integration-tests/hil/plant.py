@@ -2,16 +2,25 @@
 """The reference hardware-in-the-loop plant: SPEC.md's inverted pendulum in Python.
 
 It speaks docs/wire.md over iceoryx2 0.10.0 (PyPI) and replaces `plant-sim` unchanged:
-the controller does not know which plant it drives. It shows the whole protocol in one
-file: the message layouts (ctypes), the services and their options, the start-up
-handshake, the clock (absolute deadlines in realtime, waiting for every answer in
-lockstep), the fallback on a missed control, telemetry every tick, a status every second
-and at exit, and an explicit clean-up of every iceoryx2 object.
+the controller does not know which plant it drives. docs/hil.md §2 walks through it.
+Read it top to bottom; each part names the section of docs/wire.md it implements:
+
+  the messages ........... PlantState, ControlInput, PlantTelemetry, PlantStatus (ctypes)
+  the deadline timer ..... Deadline (a timerfd beside the control listener)
+  services and options ... Ports: open, handshake (missing_peers), publish_state,
+                           take_control (the control deadline), telemetry, close
+  the pendulum ........... Pendulum (f, g, classical RK4 with u held), Actuation (fallback)
+  the clock .............. run(): handshake, then per tick: sleep to the absolute
+                           deadline, publish, take the control, apply, telemetry,
+                           integrate; a status every second and at exit
+  start and stop ......... load(), main(): arguments, signals, exit codes
 
     python plant.py --config run/config.toml --instance NAME   # as `afsmc run` calls it
 
 The configuration is the run's complete config.toml (`afsmc run` writes it; `afsmc config
-print` prints one). Only the standard library and `iceoryx2` are used.
+print` prints one). Only the standard library and `iceoryx2` are used. A plant for a real
+rig keeps everything but Pendulum: sample() reads the sensors, advance(u) drives the
+actuator.
 """
 
 import argparse
@@ -100,13 +109,14 @@ now_ns = time.monotonic_ns  # CLOCK_MONOTONIC, the clock the Rust processes use
 LIBC = ctypes.CDLL(None, use_errno=True)
 
 
+LEVELS = ["trace", "debug", "info", "warn", "error"]
+LOG_LEVEL = "info"  # --log-level, set by main()
+
+
 def log(level, text):
+    """To stderr, which the launcher writes to plant.log."""
     if LEVELS.index(level) >= LEVELS.index(LOG_LEVEL):
         print(f"{level.upper():>5} plant.py: {text}", file=sys.stderr, flush=True)
-
-
-LEVELS = ["trace", "debug", "info", "warn", "error"]
-LOG_LEVEL = "info"
 
 
 class Failed(Exception):
@@ -115,8 +125,8 @@ class Failed(Exception):
 
 # --- A nanosecond deadline for the WaitSet ---------------------------------------------
 # iceoryx2's own timeouts in Python have jiffy or millisecond granularity (a 100 µs
-# Listener.timed_wait took 8 ms here), so the control deadline is a timerfd (CLOCK_MONOTONIC,
-# absolute) attached to the WaitSet beside the control listener.
+# Listener.timed_wait took 8-12 ms, a WaitSet timeout 1.1 ms: hil/timeouts.py), so the
+# control deadline is a timerfd (CLOCK_MONOTONIC, absolute) beside the control listener.
 class Deadline:
     class _Itimerspec(ctypes.Structure):
         _fields_ = [("it_interval", ctypes.c_long * 2), ("it_value", ctypes.c_long * 2)]
@@ -279,18 +289,15 @@ class Ports:
 
     def close(self):
         """Deletes every iceoryx2 object now: at interpreter exit they would not be
-        dropped, leaving a dead node and its shared memory (IPC-NOTES.md)."""
+        dropped, leaving a dead node and its shared memory, as after a crash."""
         self.guards.clear()
         self.waitset.delete()
         for port in reversed(self.ports):
             port.delete()
-        self.ports.clear()
         self.deadline.close()
-        for name in ["waitset", "state", "state_notifier", "control", "control_listener",
-                     "telemetry", "status", "state_service", "state_event",
-                     "control_service", "control_event", "telemetry_service",
-                     "status_service", "node"]:
-            delattr(self, name)
+        node = self.node
+        self.__dict__.clear()  # the ports and services: dropped here, before the node
+        del node
         gc.collect()
 
 
@@ -516,10 +523,12 @@ def load(path):
                            ("faults", "drop-state-every")]:
             config[table][key]  # noqa: B018 (a KeyError names the key)
     except (OSError, tomllib.TOMLDecodeError, KeyError) as e:
-        sys.exit(f"plant.py: cannot use the configuration {path}: {e!r}; pass the run's "
-                 "complete config.toml (afsmc run writes it, `afsmc config print` prints one)")
+        log("error", f"cannot use the configuration {path}: {e!r}; pass the run's complete "
+                     "config.toml (afsmc run writes it, `afsmc config print` prints one)")
+        sys.exit(2)
     if config["run"]["mode"] not in ("lockstep", "realtime"):
-        sys.exit(f"plant.py: run.mode = {config['run']['mode']!r}: use lockstep or realtime")
+        log("error", f"run.mode = {config['run']['mode']!r}: use lockstep or realtime")
+        sys.exit(2)
     return config
 
 

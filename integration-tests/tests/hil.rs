@@ -22,17 +22,27 @@ use serde_json::Value;
 
 const BOUND: Duration = Duration::from_secs(300);
 
-/// Lockstep: the same model, the same classical RK4 step, the same IEEE-754 operations in
-/// the same order and the same libm: the figures are equal to the bit (measured: 0, and
-/// telemetry.csv identical). The bound leaves room for a libm that rounds sin/cos another
-/// way (one ulp on every f and g moved the figures by ≤ 1.3e-15) and for another
-/// fourth-order integrator (RK4 with 10 substeps instead of 1 moved them by ≤ 1.7e-10);
-/// a wrong model or a wrong actuation would be orders of magnitude outside it.
-const LOCKSTEP_RELATIVE: f64 = 1e-9;
-/// Realtime: identical up to the first missed tick; a miss holds u one tick (a stall holds
-/// it for the ticks skipped). Measured on a loaded 2-vCPU VM: 26–270 misses in 10 s moved
-/// ITSE by 0.2–1.3 % (plant-sim: 36 misses, 1.9 %).
-const REALTIME_RELATIVE: f64 = 0.10;
+/// Lockstep: plant.py's pendulum is SPEC.md's model with its own classical RK4, the same
+/// substeps, the same IEEE-754 operations in the same order and the same libm, so the
+/// figures are equal to the bit (measured on nominal, sine, step and heavy, 20 s:
+/// telemetry.csv identical, every figure's difference 0). The bound sits between the two
+/// effects an integrator can explain, both measured with 20 s lockstep runs (docs/hil.md
+/// §5): a libm that rounds f and g one ulp another way moves the tracking figures by
+/// ≤ 3.6e-14 relative, while another step of the same RK4 (10 substeps instead of 1)
+/// moves ITSE by 4.0e-11 and max |e| by 1.6e-10. So a rounding difference passes; any
+/// other integrator, model or actuation fails.
+const LOCKSTEP_RELATIVE: f64 = 1e-12;
+/// The same two effects on the per-tick angle: one ulp on f and g moved x1 by at most
+/// 1.4e-17 rad, 10 RK4 substeps by 7.1e-14 rad.
+const X1_RAD: f64 = 1e-15;
+/// Realtime with misses: identical to lockstep up to the first miss, and after it the
+/// plant still integrates exactly what it applied (checked against `common`'s RK4
+/// replayed over its u_applied, to X1_RAD). The tracking figures then differ only by what
+/// the misses did (the fallback held u), which depends on the machine's load, not on the
+/// plant: measured over 20 s on the 2-vCPU VM under a concurrent build, 365–1406 misses
+/// moved ITSE by 0.2–11.4 %, plant-sim and the Python plant alike. This bound only says
+/// the loop still tracks; the precision claims are the two checks above.
+const REALTIME_RELATIVE: f64 = 0.5;
 
 /// One run at a time: realtime runs must not share the CPUs with each other.
 fn serial() -> MutexGuard<'static, ()> {
@@ -193,6 +203,54 @@ fn first_difference(a: &[String], b: &[String]) -> Option<usize> {
     (0..a.len().max(b.len())).find(|&i| a.get(i) != b.get(i))
 }
 
+/// One numeric column of telemetry.csv, one value per tick (NaN where the cell is empty).
+fn column(lines: &[String], name: &str) -> Vec<f64> {
+    let index = lines[0]
+        .split(',')
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("telemetry.csv has no column {name}"));
+    lines[1..]
+        .iter()
+        .map(|line| {
+            let cell = line.split(',').nth(index).unwrap();
+            if cell.is_empty() {
+                f64::NAN
+            } else {
+                cell.parse().unwrap()
+            }
+        })
+        .collect()
+}
+
+/// The largest per-tick |a − b| of a telemetry column of two runs (rows compared by k).
+fn max_abs_difference(a: &[String], b: &[String], name: &str) -> f64 {
+    column(a, name)
+        .iter()
+        .zip(column(b, name))
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Integrates `common`'s pendulum (plant-sim's model and RK4, with the run's own
+/// configuration) over the u the plant applied at each tick of `out`, and returns the
+/// largest per-tick |x1 − x1 replayed|: the plant's integrator alone, whatever the timing.
+fn replay_difference(out: &Path) -> f64 {
+    let file = afsmc_common::ConfigFile::read(&out.join("config.toml")).unwrap();
+    let config = afsmc_common::Config::layered(None, Some(&file)).unwrap();
+    let mut plant =
+        afsmc_common::PendulumPlant::new(&config.plant, config.timing.period_ns, config.run.seed);
+    let lines = telemetry_lines(out);
+    let (x1, u) = (column(&lines, "x1"), column(&lines, "u_applied"));
+    let mut worst = 0.0f64;
+    for (k, (x1, u)) in x1.iter().zip(u).enumerate() {
+        worst = worst.max((plant.sample().x[0] - x1).abs());
+        if k + 1 < lines.len() - 1 {
+            plant.advance(u);
+        }
+    }
+    worst
+}
+
 #[test]
 fn the_python_plant_in_lockstep_tracks_like_plant_sim() {
     let _one = serial();
@@ -243,6 +301,15 @@ fn the_python_plant_in_lockstep_tracks_like_plant_sim() {
     }
     let (lr, lp) = (telemetry_lines(&reference), telemetry_lines(&out));
     assert_eq!(lr.len(), lp.len(), "every tick has a row");
+    let (dx1, replayed) = (max_abs_difference(&lr, &lp, "x1"), replay_difference(&out));
+    println!(
+        "  max per-tick |Δx1|: {dx1:e} rad against plant-sim, {replayed:e} rad against \
+         common's RK4 replayed over the Python plant's u_applied"
+    );
+    assert!(
+        dx1 <= X1_RAD && replayed <= X1_RAD,
+        "|Δx1| {dx1:e}, replay {replayed:e}"
+    );
     let differing = (0..lr.len()).filter(|&i| lr[i] != lp[i]).count();
     println!(
         "  telemetry.csv rows that differ: {differing} of {} (first: {:?}); Python run took {:.2} s \
@@ -295,6 +362,14 @@ fn the_python_plant_in_realtime_tracks_like_plant_sim_up_to_its_misses() {
         (Some(k), Some(m)) => assert!(k >= m, "tick {k} differs before the first miss {m}"),
         (Some(k), None) => panic!("tick {k} differs but the report names no miss"),
     }
+    // Whatever the misses, the Python plant integrated exactly what it applied.
+    let replayed = replay_difference(&out);
+    println!(
+        "  max per-tick |Δx1| against common's RK4 replayed over the Python plant's \
+         u_applied: {replayed:e} rad; against lockstep plant-sim: {:e} rad",
+        max_abs_difference(&lr, &lp, "x1")
+    );
+    assert!(replayed <= X1_RAD, "replay {replayed:e}");
     let figures = tracking(&r, &p);
     print_tracking(
         "realtime Python plant against lockstep plant-sim, 10 s, liu, nominal",
