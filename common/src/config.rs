@@ -28,6 +28,7 @@ pub struct Config {
     pub supervision: SupervisionConfig,
     pub faults: FaultsConfig,
     pub soak: SoakConfig,
+    pub bridge: BridgeConfig,
 }
 
 impl Default for Config {
@@ -45,6 +46,7 @@ impl Default for Config {
             supervision: SupervisionConfig::default(),
             faults: FaultsConfig::default(),
             soak: SoakConfig::default(),
+            bridge: BridgeConfig::default(),
         }
     }
 }
@@ -521,6 +523,75 @@ impl Default for RealtimeConfig {
             cpu: 0,
             mlockall: false,
         }
+    }
+}
+
+/// The cross-host bridge (docs/distributed.md): this host's end of the Zenoh link that
+/// carries an instance's samples to and from the other host, byte for byte.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct BridgeConfig {
+    /// `afsmc run` starts this host's bridge (the controller's side) beside the
+    /// controller; the plant runs on another host behind its own bridge.
+    pub start: bool,
+    /// The name both hosts' bridges meet under (Zenoh keys `afsmc/<link>/…`); empty: the
+    /// instance name, which both hosts then use.
+    pub link: String,
+    /// Zenoh's mode: the bridges connect to each other (peer) or through a router (client).
+    pub mode: ZenohMode,
+    /// Zenoh endpoints this bridge listens on and connects to, `tcp/<address>:<port>`.
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    /// Zenoh's multicast scouting (finds peers on the local network by itself).
+    pub multicast_scouting: bool,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            start: false,
+            link: String::new(),
+            mode: ZenohMode::Peer,
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+        }
+    }
+}
+
+/// How a bridge joins the Zenoh network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ZenohMode {
+    /// Straight to the other bridge (its `listen` endpoint in our `connect`, or the reverse).
+    Peer,
+    /// Through a Zenoh router named in `connect`.
+    Client,
+}
+
+impl ZenohMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+        }
+    }
+}
+
+/// Why an endpoint is not one this build's bridge can use; None when it can.
+pub fn endpoint_problem(endpoint: &str) -> Option<&'static str> {
+    let Some(rest) = endpoint.strip_prefix("tcp/") else {
+        return Some("the bridge is built with Zenoh's TCP transport only: tcp/<address>:<port>");
+    };
+    let Some((host, port)) = rest.rsplit_once(':') else {
+        return Some("a port is missing: tcp/<address>:<port>");
+    };
+    if host.is_empty() || host.contains('/') || host.contains('#') || host.contains('?') {
+        return Some("an address is missing or malformed: tcp/<address>:<port>");
+    }
+    match port.parse::<u16>() {
+        Ok(p) if p > 0 => None,
+        _ => Some("the port must be a number from 1 to 65535"),
     }
 }
 
@@ -1055,6 +1126,45 @@ impl Config {
             self.realtime.fifo_priority.to_string(),
             "0 (normal scheduling) or a SCHED_FIFO priority from 1 to 99",
         );
+        let b = &self.bridge;
+        for (list, key) in [(&b.listen, "bridge.listen"), (&b.connect, "bridge.connect")] {
+            for (i, endpoint) in list.iter().enumerate() {
+                if let Some(why) = endpoint_problem(endpoint) {
+                    check(false, &format!("{key}[{i}]"), format!("{endpoint:?}"), why);
+                }
+            }
+        }
+        check(
+            b.link.is_empty() || crate::wire::check_instance_name(&b.link).is_ok(),
+            "bridge.link",
+            format!("{:?}", b.link),
+            "empty (the instance name) or 1-48 characters from a-z A-Z 0-9 - _",
+        );
+        check(
+            b.mode != ZenohMode::Client || !b.connect.is_empty(),
+            "bridge.connect",
+            format!("{:?}", b.connect),
+            "with bridge.mode = \"client\": the Zenoh router's endpoint, \
+             e.g. [\"tcp/192.168.1.10:7447\"]",
+        );
+        check(
+            !b.listen.is_empty() || !b.connect.is_empty() || b.multicast_scouting,
+            "bridge.listen",
+            "[]".into(),
+            "an endpoint to listen on, or one in bridge.connect: otherwise the bridge \
+             can reach no other host",
+        );
+        check(
+            !b.start || (p.kind == PlantKind::External && r.mode != Mode::Inprocess),
+            "bridge.start",
+            "true".into(),
+            &format!(
+                "with the plant on another host: plant.kind = \"external\" (it is \"{}\") \
+                 and run.mode lockstep or realtime (it is \"{}\")",
+                p.kind.name(),
+                r.mode.name()
+            ),
+        );
         check(
             PROFILES.iter().any(|(n, _)| *n == self.profile),
             "profile",
@@ -1237,6 +1347,54 @@ mod tests {
         c.apply_scenario(Scenario::Noisy);
         let back = Config::layered(None, Some(&file(&c.to_toml()))).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn the_bridge_table_is_validated_key_by_key() {
+        let c = Config::default();
+        assert_eq!(c.bridge.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(!c.bridge.multicast_scouting && !c.bridge.start);
+        let c = Config::layered(
+            None,
+            Some(&file(
+                "[plant]\nkind = \"external\"\n[bridge]\nstart = true\nlink = \"rig-1\"\n\
+                 mode = \"client\"\nlisten = []\nconnect = [\"tcp/10.0.0.2:7447\"]\n",
+            )),
+        )
+        .unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.bridge.mode, ZenohMode::Client);
+        let e = Config::layered(None, Some(&file("[bridge]\nlisen = []\n"))).unwrap_err();
+        assert!(e.to_string().contains("lisen"), "{e}");
+        let e = Config::layered(None, Some(&file("[bridge]\nmode = \"router\"\n"))).unwrap_err();
+        assert!(e.to_string().contains("bridge.mode"), "{e}");
+
+        let mut c = Config::default();
+        c.bridge.listen = vec!["udp/127.0.0.1:7447".into(), "tcp/127.0.0.1".into()];
+        c.bridge.connect = vec!["tcp/127.0.0.1:99999".into()];
+        c.bridge.link = "a/b".into();
+        c.bridge.start = true;
+        let m = c.validate().unwrap_err().to_string();
+        for key in [
+            "bridge.listen[0]",
+            "bridge.listen[1]",
+            "bridge.connect[0]",
+            "bridge.link",
+            "bridge.start",
+        ] {
+            assert!(m.contains(key), "{key} in {m}");
+        }
+        let mut c = Config::default();
+        c.bridge.mode = ZenohMode::Client;
+        let m = c.validate().unwrap_err().to_string();
+        assert!(m.contains("bridge.connect"), "{m}");
+        c.bridge.connect = vec!["tcp/[::1]:7447".into()];
+        c.validate().unwrap();
+        c.bridge.listen.clear();
+        c.bridge.connect.clear();
+        c.bridge.mode = ZenohMode::Peer;
+        let m = c.validate().unwrap_err().to_string();
+        assert!(m.contains("bridge.listen"), "{m}");
     }
 
     proptest! {

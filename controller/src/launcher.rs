@@ -456,6 +456,81 @@ impl StatusBoard {
     }
 }
 
+/// This host's end of the cross-host bridge (`bridge.start`, docs/distributed.md): started
+/// before the controller, so the plant behind the other host's bridge finds it; stopped
+/// (SIGTERM, then SIGKILL) when the run ends, however it ends.
+struct BridgeChild(Supervised);
+
+impl BridgeChild {
+    fn start(
+        config: &Config,
+        config_path: &Path,
+        instance: &str,
+        log_path: &Path,
+        log_level: Option<&str>,
+    ) -> Result<Self, LaunchError> {
+        let binary = binary_path("afsmc-bridge")?;
+        let log = File::create(log_path).map_err(|source| LaunchError::Log {
+            path: log_path.display().to_string(),
+            source,
+        })?;
+        let log_err = log.try_clone().map_err(|source| LaunchError::Log {
+            path: log_path.display().to_string(),
+            source,
+        })?;
+        let mut command = Command::new(binary);
+        command
+            .args(["run", "--side", "controller", "--config"])
+            .arg(config_path)
+            .arg("--instance")
+            .arg(instance)
+            .env("NO_COLOR", "1")
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(log_err);
+        if let Some(level) = log_level {
+            command.arg("--log-level").arg(level);
+        }
+        let child = command.spawn().map_err(|source| LaunchError::Spawn {
+            name: "afsmc-bridge",
+            source,
+        })?;
+        tracing::info!(
+            "started this host's bridge (pid {}), link {:?}, listening on {:?}, connecting to {:?}",
+            child.id(),
+            if config.bridge.link.is_empty() {
+                instance
+            } else {
+                config.bridge.link.as_str()
+            },
+            config.bridge.listen,
+            config.bridge.connect
+        );
+        Ok(Self(Supervised {
+            name: "bridge",
+            pid: child.id(),
+            child: Some(child),
+            external: None,
+            exit: None,
+            signalled_by_us: false,
+            recorded: false,
+        }))
+    }
+
+    /// Why the bridge ended before the run did, if it did.
+    fn failure(&mut self) -> Option<String> {
+        self.0.poll();
+        self.0.failure()
+    }
+}
+
+impl Drop for BridgeChild {
+    fn drop(&mut self) {
+        self.0.terminate();
+        self.0.reap(Duration::from_secs(3));
+    }
+}
+
 /// Runs the configured duration with both daemons as child processes.
 pub fn run_two_process(
     config: &Config,
@@ -533,6 +608,17 @@ pub fn run_two_process(
             &out.join(log),
             log_level,
         )
+    };
+    let mut bridge = if config.bridge.start {
+        Some(BridgeChild::start(
+            config,
+            config_path,
+            instance,
+            &out.join("bridge.log"),
+            log_level,
+        )?)
+    } else {
+        None
     };
     let mut controller = start_child("controller")?;
     let mut plant = match start_child("plant") {
@@ -693,6 +779,11 @@ pub fn run_two_process(
     controller.terminate();
     controller.reap(Duration::from_secs(3));
     drain(&mut collected);
+    if let Some(why) = bridge.as_mut().and_then(BridgeChild::failure) {
+        let at = collected.last.map_or(0, |(_, seq)| seq);
+        faults.event(at, event_kind::CHILD_EXIT, why.clone());
+        failure.get_or_insert(why);
+    }
     drop((
         controller_rx,
         plant_rx,
