@@ -193,6 +193,9 @@ pub struct PlantPort {
     status: Publisher<ipc::Service, PlantStatus, ()>,
     /// The last seq whose control was taken.
     answered: Option<u64>,
+    /// An answer to a later seq than the one being looked for, kept for its own tick: with
+    /// `delay-ticks` = 1 the answer to k can arrive while the plant looks for k − 1.
+    early: Option<(ControlInput, u64)>,
     pub counters: ControlCounters,
     // Declared last: dropped after every port.
     _node: Node<ipc::Service>,
@@ -237,6 +240,7 @@ impl PlantPort {
             telemetry,
             status,
             answered: None,
+            early: None,
             counters: ControlCounters::default(),
             _node: node,
         })
@@ -323,6 +327,12 @@ impl PlantPort {
     /// Looks through the controls received so far for the answer to `seq`.
     fn scan(&mut self, seq: u64) -> Result<Option<(ControlInput, u64)>, IpcError> {
         let mut found = None;
+        match self.early.take() {
+            Some(early) if early.0.seq == seq => found = Some(early),
+            Some(early) if early.0.seq > seq => self.early = Some(early),
+            Some(_) => self.counters.late += 1,
+            None => {}
+        }
         while let Some(sample) = self.control.receive().map_err(|e| IpcError::Transfer {
             operation: "receive",
             service: self.names.control.clone(),
@@ -330,6 +340,7 @@ impl PlantPort {
         })? {
             let input = *sample;
             let received_ns = iox::monotonic_ns();
+            let kept = self.early.map(|(e, _)| e.seq);
             if input.wire_version != WIRE_VERSION {
                 self.counters.wrong_version += 1;
             } else if input.flags & flags::SAFE_STATE != 0 {
@@ -338,8 +349,14 @@ impl PlantPort {
                 self.counters.other_epoch += 1;
             } else if input.seq == seq && found.is_none() {
                 found = Some((input, received_ns));
-            } else if input.seq == seq || Some(input.seq) == self.answered {
+            } else if input.seq == seq
+                || Some(input.seq) == self.answered
+                || Some(input.seq) == kept
+            {
                 self.counters.duplicates += 1;
+            } else if input.seq > seq && kept.is_none() {
+                // The answer to a later tick, before that tick looks for it (delay-ticks = 1).
+                self.early = Some((input, received_ns));
             } else {
                 // An answer to a tick already settled by its deadline.
                 self.counters.late += 1;
@@ -436,5 +453,49 @@ where
             return Ok(false);
         }
         std::thread::sleep(Duration::from_micros(50));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `delay-ticks` = 1: right after publishing state k the plant looks for the answer to
+    /// k − 1, and the answer to k may already be there. It is kept for tick k, not dropped.
+    #[test]
+    fn an_answer_to_a_later_tick_seen_early_is_kept_for_that_tick() {
+        let instance = format!("plant-port-early-{}", std::process::id());
+        let names = ServiceNames::new(&instance);
+        let stop = AtomicBool::new(false);
+        let mut port = PlantPort::open(&instance, 1_000_000, 7).unwrap();
+        let node = iox::create_node(&format!("controller-{instance}")).unwrap();
+        let service =
+            iox::open_pubsub::<ControlInput>(&node, &names.control, ServiceKind::Sample).unwrap();
+        let control = iox::publisher(&service, &names.control).unwrap();
+        let answer = |seq: u64, u: f64| ControlInput {
+            epoch: 7,
+            seq,
+            state_publish_ns: 0,
+            publish_ns: 0,
+            u,
+            flags: 0,
+            wire_version: WIRE_VERSION,
+        };
+        let u_of = |take: Take| match take {
+            Take::Control { input, .. } => Some(input.u),
+            Take::Missed | Take::Interrupted => None,
+        };
+        iox::send(&control, answer(0, 1.0), &names.control).unwrap();
+        iox::send(&control, answer(1, 2.0), &names.control).unwrap();
+        assert_eq!(u_of(port.take_control(0, 0, &stop).unwrap()), Some(1.0));
+        assert_eq!(u_of(port.take_control(1, 0, &stop).unwrap()), Some(2.0));
+        assert_eq!(port.counters, ControlCounters::default());
+        // A kept answer whose tick was skipped is late; a second copy is a duplicate.
+        iox::send(&control, answer(3, 3.0), &names.control).unwrap();
+        iox::send(&control, answer(3, 3.0), &names.control).unwrap();
+        assert_eq!(u_of(port.take_control(2, 0, &stop).unwrap()), None);
+        assert_eq!(port.counters.duplicates, 1);
+        assert_eq!(u_of(port.take_control(4, 0, &stop).unwrap()), None);
+        assert_eq!(port.counters.late, 1);
     }
 }

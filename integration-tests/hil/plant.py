@@ -185,6 +185,7 @@ class Ports:
                        self.waitset.attach_notification_fd(
                            iox2.FileDescriptor.non_owning_new(self.deadline.fd))]
         self.answered = None  # the last seq whose control was taken
+        self.early = None  # (control, received) answering a later seq than asked, kept
         self.counts = dict(duplicate=0, late=0, other_epoch=0, safe_state=0, wrong_version=0)
 
     def keep(self, port):
@@ -236,11 +237,19 @@ class Ports:
 
     def scan(self, seq):
         """Reads every control that arrived; returns the first answer to seq, if any."""
-        found = None
+        found, early, self.early = None, self.early, None
+        if early is not None:  # an answer kept from an earlier scan (see below)
+            if early[0].seq == seq:
+                found = early
+            elif early[0].seq > seq:
+                self.early = early
+            else:
+                self.counts["late"] += 1
         while (sample := self.control.receive()) is not None:
             c = ControlInput.from_buffer_copy(sample.payload().contents)
             sample.delete()
             received = now_ns()
+            kept = self.early[0].seq if self.early else None
             if c.wire_version != WIRE_VERSION:
                 self.counts["wrong_version"] += 1
             elif c.flags & SAFE_STATE:  # §5.8: answers no tick
@@ -249,8 +258,12 @@ class Ports:
                 self.counts["other_epoch"] += 1
             elif c.seq == seq and found is None:
                 found = (c, received)
-            elif c.seq == seq or c.seq == self.answered:
+            elif c.seq in (seq, self.answered, kept):
                 self.counts["duplicate"] += 1
+            elif c.seq > seq and kept is None:
+                # With delay-ticks = 1 the answer to k can arrive while the plant looks for
+                # k - 1: kept for tick k.
+                self.early = (c, received)
             else:
                 self.counts["late"] += 1
         return found
