@@ -124,27 +124,90 @@ fn the_tuned_profile_meets_the_noisy_targets() {
     assert!(score.itse_10s < 1e-5, "ITSE(10 s) = {}", score.itse_10s);
 }
 
-#[test]
-fn the_tuned_profile_never_diverges_and_keeps_the_used_g_hat_above_g_min() {
-    for scenario in Scenario::ALL {
-        let (config, outcome) = run_tuned(scenario);
-        let score = tune::score_run(&config, &outcome);
-        assert!(score.diverged.is_none(), "{}: {score:?}", scenario.name());
-        assert_eq!(outcome.rows.len(), 20_001, "{}", scenario.name());
-        let g_min = config.controller.afsmc.g_min;
-        for row in &outcome.rows {
-            let c = row.controller.unwrap();
-            assert!(c.u.is_finite(), "{} tick {}", scenario.name(), row.k);
-            // The law divides by max(ĝ, g-min): below g-min the projection acted.
-            if c.g_hat < g_min {
-                assert!(
-                    row.flags & flags::PROJECTION != 0,
-                    "{} tick {}: raw ĝ = {} < g-min without the projection",
-                    scenario.name(),
-                    row.k,
-                    c.g_hat
-                );
-            }
+/// Everything a run breaks of issue 8's robustness requirement: it must run its whole
+/// duration without diverging (SPEC.md's fall, a non-finite u or metric, a rejected
+/// sample), every u finite, and the ĝ the law divides by, max(raw ĝ, g-min), ≥ g-min: a
+/// raw ĝ below g-min must carry the PROJECTION flag.
+fn robustness_violations(config: &Config, outcome: &Outcome) -> Vec<String> {
+    let mut bad = Vec::new();
+    let score = tune::score_run(config, outcome);
+    if let Some(why) = &score.diverged {
+        bad.push(format!("diverged: {why}"));
+    }
+    let ticks = afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns);
+    if outcome.rows.len() as u64 != ticks + 1 {
+        bad.push(format!(
+            "{} rows instead of {}",
+            outcome.rows.len(),
+            ticks + 1
+        ));
+    }
+    let g_min = config.controller.afsmc.g_min;
+    for row in &outcome.rows {
+        let Some(c) = row.controller else {
+            bad.push(format!("tick {}: no control", row.k));
+            continue;
+        };
+        if !c.u.is_finite() {
+            bad.push(format!("tick {}: u = {}", row.k, c.u));
+        }
+        if c.g_hat < g_min && row.flags & flags::PROJECTION == 0 {
+            bad.push(format!(
+                "tick {}: raw ĝ = {} < g-min = {g_min} without the projection",
+                row.k, c.g_hat
+            ));
+        }
+        if bad.len() > 10 {
+            break;
         }
     }
+    bad
+}
+
+#[test]
+fn the_tuned_profile_never_diverges_and_keeps_the_used_g_hat_above_g_min() {
+    let nominal = run_tuned(Scenario::Nominal);
+    let nominal_itse = tune::score_run(&nominal.0, &nominal.1).itse_10s;
+    for scenario in Scenario::ALL {
+        let (config, outcome) = run_tuned(scenario);
+        let bad = robustness_violations(&config, &outcome);
+        assert!(bad.is_empty(), "{}: {}", scenario.name(), bad.join("; "));
+        let itse = tune::score_run(&config, &outcome).itse_10s;
+        println!(
+            "tuned, in process, {:<8} ITSE(10 s) {itse:.3e} ({:.3} × nominal)",
+            scenario.name(),
+            itse / nominal_itse
+        );
+    }
+}
+
+#[test]
+fn the_robustness_check_catches_a_fall_and_an_unprojected_g_hat() {
+    // Started at 1 rad with u clipped to ±0.001: gravity wins within the second.
+    let mut config = Config::layered(Some("tuned"), None).unwrap();
+    config.plant.initial_angle_rad = 1.0;
+    config.controller.afsmc.u_max = 1e-3;
+    let outcome = run_inprocess(&config, &AtomicBool::new(false)).unwrap();
+    let bad = robustness_violations(&config, &outcome);
+    assert!(
+        bad.iter().any(|b| b.starts_with("diverged: fell")),
+        "{bad:?}"
+    );
+    assert!(
+        bad.iter().any(|b| b.contains(" rows instead of 20001")),
+        "{bad:?}"
+    );
+
+    // The tuned ĝ stays near its initial 0.1; a g-min above it without the projection
+    // leaves the law dividing by a ĝ below g-min, which the check must see.
+    let mut config = Config::layered(Some("tuned"), None).unwrap();
+    config.run.duration_s = 1.0;
+    config.controller.afsmc.projection = false;
+    config.controller.afsmc.g_min = 0.2;
+    let outcome = run_inprocess(&config, &AtomicBool::new(false)).unwrap();
+    let bad = robustness_violations(&config, &outcome);
+    assert!(
+        bad.iter().any(|b| b.contains("without the projection")),
+        "{bad:?}"
+    );
 }

@@ -1,0 +1,175 @@
+//! The `tuned` profile (issue 8) over IPC: the real binaries in lockstep, in each of
+//! SPEC.md's five scenarios, keep the pendulum up, every u finite and within u-max, never
+//! saturate after 0.5 s, and divide by a ĝ ≥ g-min; and lockstep is the same computation
+//! as in-process for this profile too, so every in-process figure of controller/tests/tune.rs
+//! holds over IPC.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use afsmc_common::flags;
+use integration_tests::{
+    assert_nothing_left, columns, instance, report, run_afsmc, scratch, telemetry_lines,
+};
+
+const BOUND: Duration = Duration::from_secs(300);
+const SCENARIOS: [&str; 5] = ["nominal", "sine", "step", "heavy", "noisy"];
+
+/// One 20 s run of the `tuned` profile; the run folder.
+fn run(mode: &str, scenario: &str) -> PathBuf {
+    let name = format!("tuned-{mode}-{scenario}");
+    let dir = scratch(&name);
+    let inst = instance(&name);
+    let out = dir.to_str().unwrap().to_string();
+    let args = [
+        "run",
+        "--profile",
+        "tuned",
+        "--scenario",
+        scenario,
+        "--mode",
+        mode,
+        "--duration",
+        "20",
+        "--instance",
+        &inst,
+        "--out",
+        &out,
+    ];
+    let (status, text) = run_afsmc(&args, &inst, BOUND);
+    assert!(status.success(), "afsmc {args:?} failed: {status}\n{text}");
+    assert_nothing_left(&inst);
+    dir
+}
+
+/// The lockstep runs of the five scenarios, made once for every test of this file.
+fn lockstep_runs() -> &'static BTreeMap<&'static str, PathBuf> {
+    static RUNS: OnceLock<BTreeMap<&'static str, PathBuf>> = OnceLock::new();
+    RUNS.get_or_init(|| SCENARIOS.iter().map(|&s| (s, run("lockstep", s))).collect())
+}
+
+fn number(v: &serde_json::Value, what: &str) -> f64 {
+    v.as_f64()
+        .unwrap_or_else(|| panic!("{what} is not a number: {v}"))
+}
+
+#[test]
+fn tuned_profile_in_lockstep_never_diverges_and_keeps_the_used_g_hat_above_g_min() {
+    let mut itse = BTreeMap::new();
+    for (&scenario, dir) in lockstep_runs() {
+        let r = report(dir);
+        assert_eq!(r["profile"], "tuned");
+        assert_eq!(r["scenario"], scenario);
+        assert_eq!(r["mode"], "lockstep");
+        assert_eq!(r["interrupted"], false);
+        let afsmc = &r["config"]["controller"]["afsmc"];
+        assert_eq!(afsmc["projection"], true, "{scenario}: projection is off");
+        assert_eq!(afsmc["saturation"], true, "{scenario}: saturation is off");
+        let g_min = number(&afsmc["g-min"], "g-min");
+        let u_max = number(&afsmc["u-max"], "u-max");
+        let fallen = number(&r["config"]["limits"]["fallen-angle-rad"], "fallen angle");
+        // Every tick answered, in order, none lost: the IPC loop ran the whole 20 s.
+        let timing = &r["timing"];
+        for key in [
+            "deadline_misses",
+            "lost_samples",
+            "duplicate_samples",
+            "out_of_order_samples",
+            "lost_telemetry_rows",
+        ] {
+            assert_eq!(timing[key], 0, "{scenario}: {key}");
+        }
+        let faults = &r["faults"];
+        for key in ["safe_state_entries", "rejected_samples"] {
+            assert_eq!(faults[key], 0, "{scenario}: {key}");
+        }
+        assert!(
+            faults["events"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|e| e["kind"] != "fallen" && e["kind"] != "non-finite-control"),
+            "{scenario}: {}",
+            faults["events"]
+        );
+
+        let lines = telemetry_lines(dir);
+        assert_eq!(lines.len(), 20_002, "{scenario}: N + 1 rows and the header");
+        let header = &lines[0];
+        let mut min_g_hat = f64::INFINITY;
+        for line in &lines[1..] {
+            let c = columns(header, line);
+            let value = |key: &str| -> f64 {
+                c[key]
+                    .parse()
+                    .unwrap_or_else(|_| panic!("{scenario}: {key} = {:?} in {line}", c[key]))
+            };
+            let (k, t, x1, u) = (value("k"), value("t"), value("x1"), value("u"));
+            let g_hat = value("g_hat");
+            let row_flags: u32 = c["flags"].parse().unwrap();
+            assert!(
+                x1.abs() < fallen,
+                "{scenario} tick {k}: x1 = {x1} rad, fallen"
+            );
+            assert!(
+                u.is_finite() && u.abs() <= u_max,
+                "{scenario} tick {k}: u = {u}"
+            );
+            assert_eq!(
+                row_flags & (flags::FALLEN | flags::NON_FINITE_CONTROL | flags::SAFE_STATE),
+                0,
+                "{scenario} tick {k}: flags {row_flags:#x}"
+            );
+            // The law divides by max(ĝ, g-min): a raw ĝ below g-min must show the projection.
+            assert!(
+                g_hat >= g_min || row_flags & flags::PROJECTION != 0,
+                "{scenario} tick {k}: raw ĝ = {g_hat} < g-min = {g_min} without the projection"
+            );
+            assert!(
+                t <= 0.5 || row_flags & flags::SATURATED == 0,
+                "{scenario} tick {k}: u saturated at t = {t} s"
+            );
+            min_g_hat = min_g_hat.min(g_hat);
+        }
+        let tracking = &r["tracking"];
+        // serde_json reads a float to within an ulp or so, not always bit for bit.
+        let reported = number(&tracking["min_g_hat"], "min_g_hat");
+        assert!(
+            (reported - min_g_hat).abs() <= 1e-12 * min_g_hat.abs(),
+            "{scenario}: report's min ĝ {reported}, telemetry's {min_g_hat}"
+        );
+        itse.insert(scenario, number(&tracking["itse_10s"], "itse_10s"));
+    }
+    let nominal = itse["nominal"];
+    for (scenario, v) in &itse {
+        assert!(v.is_finite() && *v > 0.0, "{scenario}: ITSE {v}");
+        println!(
+            "tuned, lockstep, {scenario:<8} ITSE(10 s) {v:.3e} rad²·s² ({:.3} × nominal)",
+            v / nominal
+        );
+    }
+}
+
+#[test]
+fn tuned_profile_in_lockstep_equals_inprocess_bit_for_bit() {
+    for (&scenario, lockstep) in lockstep_runs() {
+        let inprocess = run("inprocess", scenario);
+        let (a, b) = (telemetry_lines(&inprocess), telemetry_lines(lockstep));
+        assert_eq!(a.len(), b.len(), "{scenario}: row counts differ");
+        if let Some(i) = (0..a.len()).find(|&i| a[i] != b[i]) {
+            panic!(
+                "{scenario}: first difference at line {i}:\n in-process {}\n lockstep   {}",
+                a[i], b[i]
+            );
+        }
+        assert_eq!(
+            report(&inprocess)["tracking"],
+            report(lockstep)["tracking"],
+            "{scenario}: metrics differ"
+        );
+    }
+}
