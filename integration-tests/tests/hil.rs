@@ -673,3 +673,23 @@ fn the_python_plant_deletes_its_iceoryx2_objects_when_it_fails_or_is_stopped() {
     assert_nothing_left(&inst);
     drop(plant);
 }
+
+#[test]
+fn the_python_plant_keeps_an_answer_to_a_later_tick_for_that_tick() {
+    // delay-ticks = 1: the answer to k may be read while the plant looks for k − 1
+    // (common's plant_port has the same rule and its own unit test).
+    let dir = scratch("hil-early");
+    let inst = instance("hil-early");
+    let mut check = Command::new(python());
+    check
+        .arg(workspace_root().join("integration-tests/hil/check_scan.py"))
+        .arg(&inst)
+        .stdout(std::fs::File::create(dir.join("check.out")).unwrap())
+        .stderr(std::fs::File::create(dir.join("check.err")).unwrap());
+    let mut check = Guard::spawn(check, &inst);
+    let status = check.wait(BOUND);
+    let err = std::fs::read_to_string(dir.join("check.err")).unwrap();
+    assert!(status.success(), "{err}");
+    assert_nothing_left(&inst);
+    drop(check);
+}
