@@ -95,8 +95,27 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
         .create::<ipc::Service>()
         .map_err(|e| IpcError::Node {
             name: name.into(),
-            detail: format!("{e:?}"),
+            detail: format!("{e:?}{}", access_hint()),
         })
+}
+
+/// Why a node can fail to be created when iceoryx2 only says "InternalError": its root
+/// folder belongs to another Unix user (it is 0750, its shared memory 0600).
+fn access_hint() -> String {
+    use std::os::unix::fs::MetadataExt as _;
+    let Ok(meta) = std::fs::metadata(ROOT_PATH) else {
+        return String::new();
+    };
+    // SAFETY: geteuid(2) has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    if meta.uid() == me || me == 0 {
+        return String::new();
+    }
+    format!(
+        " ({ROOT_PATH} belongs to user id {}, this process runs as {me}: an instance can only be \
+         joined by processes of the user that owns it)",
+        meta.uid()
+    )
 }
 
 fn service_name(name: &str) -> Result<ServiceName, IpcError> {

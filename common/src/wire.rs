@@ -137,6 +137,11 @@ pub struct ControllerStatus {
     pub epoch_changes: u64,
     /// 1 if θ was restored from a checkpoint at start.
     pub resumed_from_checkpoint: u64,
+    /// The cost of recording, in the same run: time spent publishing telemetry rows
+    /// (after the control is sent, so never on the round trip), summed and the largest
+    /// of one tick, ns.
+    pub telemetry_publish_ns_total: u64,
+    pub telemetry_publish_ns_max: u64,
 }
 
 /// The plant's counters, published at least once a second and at exit on
@@ -227,7 +232,7 @@ mod tests {
         assert_eq!(size_of::<ControlInput>(), 48);
         assert_eq!(size_of::<ControllerTelemetry>(), 120);
         assert_eq!(size_of::<PlantTelemetry>(), 104);
-        assert_eq!(size_of::<ControllerStatus>(), 104);
+        assert_eq!(size_of::<ControllerStatus>(), 120);
         assert_eq!(size_of::<PlantStatus>(), 112);
         assert_eq!(align_of::<PlantState>(), 8);
         assert_eq!(std::mem::offset_of!(PlantState, flags), 56);

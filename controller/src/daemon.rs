@@ -308,6 +308,7 @@ pub fn run(
         } else {
             status.rejected += 1;
         }
+        let recording_from = iox::monotonic_ns();
         if !send_telemetry(
             &telemetry,
             &telemetry_service,
@@ -319,6 +320,9 @@ pub fn run(
         )? {
             status.lost_telemetry += 1;
         }
+        let recording_ns = iox::monotonic_ns() - recording_from;
+        status.telemetry_publish_ns_total += recording_ns;
+        status.telemetry_publish_ns_max = status.telemetry_publish_ns_max.max(recording_ns);
     }
     status.final_status = 1;
     status.in_safe_state = u32::from(safe);

@@ -19,7 +19,7 @@ use afsmc_common::wire::{
 use afsmc_common::{flags, Config};
 use iceoryx2::prelude::PortFactory as _;
 
-use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, Row, Timing};
+use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing};
 use crate::timing::{run_probe, LoopTiming, Probe};
 
 /// Why a two-process run could not be carried out.
@@ -874,6 +874,25 @@ pub fn run_two_process(
         + collected.board.plant_sum(|p| p.duplicate_controls);
     timing.out_of_order_samples = collected.board.controller_sum(|c| c.out_of_order)
         + collected.board.plant_sum(|p| p.late_controls);
+    let recorded_rows = collected.board.controller_sum(|c| c.answered + c.rejected);
+    if recorded_rows > 0 {
+        timing.recording = Some(RecordingCost {
+            rows: recorded_rows,
+            telemetry_publish_mean_ns: collected
+                .board
+                .controller_sum(|c| c.telemetry_publish_ns_total)
+                as f64
+                / recorded_rows as f64,
+            telemetry_publish_max_ns: collected
+                .board
+                .controller
+                .values()
+                .map(|c| c.telemetry_publish_ns_max)
+                .max()
+                .unwrap_or(0) as f64,
+            compute_mean_ns: timing.compute_ns.as_ref().map(|c| c.mean),
+        });
+    }
     Ok(LaunchOutcome {
         rows,
         timing,

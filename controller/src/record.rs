@@ -241,6 +241,23 @@ pub struct Timing {
     pub overruns: u64,
     pub first_miss_ticks: Vec<u64>,
     pub worst_miss_tick: Option<u64>,
+    /// What recording costs the loop, measured in the same run (two-process modes).
+    pub recording: Option<RecordingCost>,
+}
+
+/// The cost of recording, from the controller's counters: every tick's telemetry row is
+/// published after its control, so it never lengthens the round trip; this is the time it
+/// takes from the controller's tick, beside the control law's own.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RecordingCost {
+    /// Rows published.
+    pub rows: u64,
+    /// Mean time to publish one telemetry row, ns.
+    pub telemetry_publish_mean_ns: f64,
+    /// The longest, ns.
+    pub telemetry_publish_max_ns: f64,
+    /// The controller's tick without recording: the control law's mean compute time, ns.
+    pub compute_mean_ns: Option<f64>,
 }
 
 /// `report.json`, schema `afsmc-report/1`.
@@ -419,6 +436,15 @@ pub fn summary(report: &Report) -> String {
             s,
             "                   p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}  (tick lateness)",
             l.p50, l.p99, l.p999, l.max
+        );
+    }
+    if let Some(r) = &tm.recording {
+        let _ = writeln!(
+            s,
+            "  recording: {:.0} ns per telemetry row (max {:.0} ns), after the control; control law {} ns",
+            r.telemetry_publish_mean_ns,
+            r.telemetry_publish_max_ns,
+            r.compute_mean_ns.map_or_else(|| "—".to_string(), |c| format!("{c:.0}"))
         );
     }
     let f = &report.faults;

@@ -291,10 +291,22 @@ impl SoakReport {
                 q.p50, q.p99, q.p999
             );
         }
+        if let Some(r) = &t.recording {
+            let _ = writeln!(
+                s,
+                "\nRecording, measured in the same run: publishing a telemetry row takes {:.0} ns on average ({:.0} ns at most) of the controller's tick, after the control is sent; the control law itself takes {} ns on average.",
+                r.telemetry_publish_mean_ns,
+                r.telemetry_publish_max_ns,
+                r.compute_mean_ns.map_or_else(|| "—".to_string(), |c| format!("{c:.0}"))
+            );
+        }
         let _ = writeln!(
             s,
-            "\nDeadline misses {} (first at ticks {:?}, worst at {:?}), skipped ticks {}, lost samples {}, duplicates {}, out of order {}, lost telemetry rows {}.",
-            t.deadline_misses, t.first_miss_ticks, t.worst_miss_tick, t.overruns, t.lost_samples, t.duplicate_samples, t.out_of_order_samples, t.lost_telemetry_rows
+            "\nDeadline misses {} (first at ticks {}; worst at tick {}), skipped ticks {}, lost samples {}, duplicates {}, out of order or after their deadline {}, lost telemetry rows {}.",
+            t.deadline_misses,
+            if t.first_miss_ticks.is_empty() { "none".to_string() } else { t.first_miss_ticks.iter().map(u64::to_string).collect::<Vec<_>>().join(", ") },
+            t.worst_miss_tick.map_or_else(|| "none".to_string(), |k| k.to_string()),
+            t.overruns, t.lost_samples, t.duplicate_samples, t.out_of_order_samples, t.lost_telemetry_rows
         );
         let _ = writeln!(s, "\n## Exceedances\n\n| quantity | count | > 50 µs | > 100 µs | > 1 period |\n|---|---|---|---|---|");
         for x in &self.exceedance {

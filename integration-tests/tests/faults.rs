@@ -532,3 +532,154 @@ fn two_instances_at_once_never_see_each_others_samples() {
     p.join().unwrap();
     l.join().unwrap();
 }
+
+#[test]
+fn sigterm_to_the_controller_stops_it_cleanly_and_the_run_names_it() {
+    let dir = scratch("sigctl");
+    let inst = instance("sigctl");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut guard, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "30",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    let controller = wait_for_child(guard.pid(), "afsmc-controller", BOUND);
+    std::thread::sleep(Duration::from_millis(1500));
+    let sent = Instant::now();
+    // SAFETY: kill(2) on a process this test's launcher started.
+    unsafe { libc::kill(controller as i32, libc::SIGTERM) };
+    let status = guard.wait(BOUND);
+    let stopped_in = sent.elapsed();
+    eprintln!("SIGTERM to the controller: the run ended {stopped_in:?} later");
+    // A controller that leaves before the end fails the run (restart is off by default),
+    // and the report names it with its exit status.
+    assert_eq!(status.code(), Some(1));
+    let r = report(&out);
+    let exits = r["faults"]["child_exits"].as_array().unwrap();
+    assert!(
+        exits
+            .iter()
+            .any(|e| e["process"] == "controller" && e["code"] == 0),
+        "the controller stops cleanly (exit 0) on SIGTERM: {exits:?}"
+    );
+    // Its clean stop wrote the θ checkpoint.
+    assert!(out.join("theta.checkpoint").exists());
+    drop(guard);
+    assert_nothing_left(&inst);
+}
+
+#[test]
+fn a_fallen_pendulum_ends_the_run_as_a_failure_naming_the_tick() {
+    // The printed profile with its adaptation gain r1 raised and the protection off: ĝ
+    // crosses zero and the pendulum falls (the gain-grid example lists such sets).
+    let dir = scratch("fallen");
+    let inst = instance("fallen");
+    let cfg = config_file(&dir, FALLING_GAINS);
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (status, output) = run_afsmc(
+        &[
+            "run",
+            "--profile",
+            "paper",
+            "--mode",
+            "lockstep",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+        BOUND,
+    );
+    assert_eq!(status.code(), Some(1), "{output}");
+    assert!(output.contains("the pendulum fell at tick"), "{output}");
+    let r = report(&out);
+    let fallen = event_ticks(&r, "fallen");
+    assert_eq!(fallen.len(), 1, "one fall, named once: {fallen:?}");
+    // The plant stops at the fall: no tick after it is in the telemetry.
+    let lines = telemetry_lines(&out);
+    let last: u64 = lines
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        last <= fallen[0] + 1,
+        "last tick {last}, fell at {}",
+        fallen[0]
+    );
+    assert_nothing_left(&inst);
+}
+
+/// Another Unix user cannot attach to an instance: iceoryx2 keeps its root folder 0750
+/// and its shared memory 0600. Shown by running a second controller as `nobody` against a
+/// running instance; needs root to change user, and says so when it is not.
+#[test]
+fn another_unix_user_cannot_attach_to_an_instance() {
+    use std::os::unix::process::CommandExt as _;
+    // SAFETY: geteuid(2) has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: running a process as another user needs root");
+        return;
+    }
+    let dir = scratch("otheruser");
+    let inst = instance("otheruser");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut guard, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "6",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    wait_for_child(guard.pid(), "plant-sim", BOUND);
+    std::thread::sleep(Duration::from_millis(1000));
+    let cfg = controller_config(&dir, Mode::Realtime);
+    let stranger = Command::new(bin("afsmc-controller"))
+        .args(["--config", &cfg, "--instance", &inst])
+        .uid(65534)
+        .gid(65534)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&stranger.stderr).to_string();
+    eprintln!("the controller run as nobody said: {said}");
+    assert!(
+        !stranger.status.success(),
+        "a controller of user nobody attached: {said}"
+    );
+    assert!(said.contains("belongs to user id 0"), "{said}");
+    // The instance ran on to its end: its own two processes, each ending with 0.
+    let status = guard.wait(BOUND);
+    assert_eq!(status.code(), Some(0));
+    let r = report(&out);
+    let exits = r["faults"]["child_exits"].as_array().unwrap();
+    assert_eq!(exits.len(), 2, "{exits:?}");
+    assert!(exits.iter().all(|e| e["code"] == 0), "{exits:?}");
+    drop(guard);
+    assert_nothing_left(&inst);
+}
+
+/// A gain set of the gain grid that falls with the protection off (at tick 252 in-process:
+/// `cargo run --release -p afsmc-controller --example gain_grid`).
+const FALLING_GAINS: &str =
+    "[controller]\nk1 = 20.0\n\n[controller.afsmc]\nr1 = 1000.0\nr2 = 10.0\nr3 = 100.0\n";
