@@ -29,8 +29,9 @@ pub fn zenoh_config(bridge: &BridgeConfig) -> Result<zenoh::Config, BridgeError>
             "scouting/multicast/enabled",
             bridge.multicast_scouting.to_string(),
         ),
-        // Open at once and connect in the background; never give up.
-        ("connect/timeout_ms", "0".into()),
+        // Never give up: a peer connects in the background (open returns at once), a
+        // client waits for its router. (0 would mean "try once".)
+        ("connect/timeout_ms", "-1".into()),
         ("connect/exit_on_failure", "false".into()),
         (
             "connect/retry",
