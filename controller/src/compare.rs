@@ -177,15 +177,42 @@ pub fn plot_overlay(path: &Path, runs: &[RunData]) -> Result<(), PlotError> {
         control
             .push(Series::new(format!("u — {}", run.label()), color, zip(&run.t, &run.u)).width(1));
     }
+    // Each reference once: the first run's in black, any run's that differs (the paper's
+    // profile tracks 0.1·sin(πt), liu's 0.1·sin t) dashed in that run's colour.
     if let Some(first) = runs.first() {
+        let same_as_first = |r: &RunData| {
+            r.xd.len() == first.xd.len()
+                && r.xd
+                    .iter()
+                    .zip(&first.xd)
+                    .all(|(a, b)| (a - b).abs() <= 1e-12 || (a.is_nan() && b.is_nan()))
+        };
+        let all_same = runs.iter().all(same_as_first);
         tracking.push(
             Series::new(
-                format!("xd, reference ({})", first.name),
+                if all_same {
+                    "xd, reference (the same in every run)".to_string()
+                } else {
+                    format!("xd, reference of {}", first.name)
+                },
                 RGBColor(0, 0, 0),
                 zip(&first.t, &first.xd),
             )
             .dashed(),
         );
+        for (i, run) in runs.iter().enumerate().skip(1) {
+            if !same_as_first(run) {
+                tracking.push(
+                    Series::new(
+                        format!("xd, reference of {}", run.name),
+                        PALETTE[i % PALETTE.len()],
+                        zip(&run.t, &run.xd),
+                    )
+                    .dashed()
+                    .width(1),
+                );
+            }
+        }
     }
     let zoom_note = if zoom == plots::PAPER_ZOOM_S {
         "zoom on 7.6–7.8 s (the paper's window)".to_string()
@@ -246,10 +273,10 @@ pub fn metrics_table(runs: &[RunData]) -> String {
             "max |e| after 2 s (rad)",
             &["tracking", "max_abs_e_after_2s"],
         ),
-        ("min ĝ", &["tracking", "min_g_hat"]),
+        ("min ĝ (rad/(s²·N))", &["tracking", "min_g_hat"]),
         ("max |u| (N)", &["tracking", "max_abs_u"]),
         (
-            "u total variation / s",
+            "u total variation (N/s)",
             &["tracking", "u_total_variation_per_s"],
         ),
         (
@@ -299,10 +326,14 @@ pub fn metrics_table(runs: &[RunData]) -> String {
         let _ = write!(s, "{label:<28}");
         for run in runs {
             let v = lookup(run, path);
-            let text = if path.len() == 2 && path[0] != "tracking" {
+            let text = if path[0] == "tracking" {
+                cell(v)
+            } else if path.len() == 2 {
+                // Counters.
                 v.map_or_else(|| "—".into(), |v| format!("{v}"))
             } else {
-                cell(v)
+                // Percentiles in µs.
+                v.map_or_else(|| "—".into(), |v| format!("{v:.1}"))
             };
             let _ = write!(s, " {text:>width$}");
         }

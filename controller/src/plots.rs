@@ -296,8 +296,14 @@ fn draw_panel(
             if first && !s.label.is_empty() {
                 first = false;
                 labelled = true;
+                let dashed = s.dashed;
                 anno.label(&s.label).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 24, y)], style.stroke_width(3))
+                    // A dashed series shows dashed in the legend too.
+                    let wide = style.stroke_width(3);
+                    let (a, b) = if dashed { (9, 15) } else { (24, 24) };
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (a, 0)], wide)
+                        + PathElement::new(vec![(b, 0), (24, 0)], wide)
                 });
             }
         }
@@ -447,34 +453,75 @@ pub fn write_run_plots(
         Series::new("x1, angle", PALETTE[0], column(rows, |r| r.x1)),
         Series::new("xd, reference", PALETTE[1], column(rows, |r| r.xd)).dashed(),
     ];
+    let mut tracking_panels = two("whole run", "angle (rad)", tracking);
+    // The error after the start-up transient, on the report's max |e| after 2 s: at the
+    // scale of the angle it would be a flat line.
+    let settled_from = if last.t > 2.0 + rows[0].t {
+        rows[0].t + 2.0
+    } else {
+        rows[0].t
+    };
+    let settled: Vec<Row> = rows
+        .iter()
+        .filter(|r| r.t >= settled_from)
+        .copied()
+        .collect();
+    tracking_panels.push(Panel {
+        caption: format!(
+            "tracking error e = xd − x1 from {settled_from:.0} s on (after the start-up \
+             transient){epoch_note}"
+        ),
+        x_label: x_label.clone(),
+        y_label: "e (mrad)".into(),
+        x_range: full,
+        series: vec![
+            Series::new("e = xd − x1", PALETTE[3], column(&settled, |r| r.e * 1e3)).width(1),
+        ],
+        empty_note: "no data".into(),
+        include_zero: true,
+    });
     emit(
         "tracking.png",
         "The angle x1 against the reference xd, over the whole run and zoomed on 7.6–7.8 s \
-         (the paper's fig. 4)."
+         (the paper's fig. 4), and the tracking error once the start-up transient is over."
             .into(),
         format!("Tracking x1 vs xd — {who}"),
-        two("whole run", "angle (rad)", tracking),
+        tracking_panels,
     )?;
 
+    // A chattering u is a band of thin lines; a smooth one reads better thicker.
+    let chatters = report
+        .tracking
+        .u_total_variation_per_s
+        .is_some_and(|tv| tv > 100.0);
     let mut control = vec![Series::new(
         "u, controller output",
         PALETTE[0],
         controller_column(rows, |c| c.u),
     )
-    .width(1)];
-    if rows.iter().any(|r| {
+    .width(if chatters { 1 } else { 2 })];
+    let period_s = report.period_ns as f64 * 1e-9;
+    let differs = |r: &Row| {
         r.controller
-            .is_some_and(|c| c.u.to_bits() != r.u_applied.to_bits())
-    }) {
-        control.push(
-            Series::new(
-                "u applied by the plant",
-                PALETTE[3],
-                column(rows, |r| r.u_applied),
-            )
-            .width(1)
-            .dashed(),
-        );
+            .is_none_or(|c| c.u.to_bits() != r.u_applied.to_bits())
+    };
+    if rows.iter().any(differs) {
+        // What the plant integrated over [t, t + T] where it is not the controller's u of
+        // the tick (a missed deadline's fallback, a delay): drawn as the held steps.
+        let mut steps = Vec::new();
+        for r in rows {
+            if differs(r) {
+                steps.push((r.t, r.u_applied));
+                steps.push((r.t + period_s, r.u_applied));
+            } else if steps.last().is_some_and(|p: &(f64, f64)| p.1.is_finite()) {
+                steps.push((r.t, f64::NAN));
+            }
+        }
+        control.push(Series::new(
+            "u applied by the plant where it differs (missed deadline)",
+            PALETTE[3],
+            steps,
+        ));
     }
     emit(
         "control.png",
@@ -538,92 +585,258 @@ pub fn write_run_plots(
     Ok(figures)
 }
 
-/// Lateness histogram of a soak, the timer loop against the probe, log count over
-/// lateness (the OSADL latency plot). Each entry is (bin lower edge in µs, count); bins
-/// are as wide as the smallest gap between edges.
+/// The ratio between the edges of the soak histograms' buckets: `Hist::buckets_us`
+/// iterates HDR buckets logarithmically, each 25 % wider than the one before.
+pub const SOAK_BUCKET_RATIO: f64 = 1.25;
+
+/// A reference line across a chart: a budget, the period.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Marker {
+    pub label: String,
+    /// Where it crosses the axis, in the axis' unit.
+    pub at: f64,
+}
+
+/// What a soak's plots are drawn from: the same fields `soak.json` holds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SoakSeries {
+    /// "10 min soak · 1000 Hz · no load threads": the figures' subtitle.
+    pub label: String,
+    /// (bucket upper edge in µs, count), buckets [`SOAK_BUCKET_RATIO`] apart.
+    pub loop_histogram_us: Vec<(f64, u64)>,
+    pub probe_histogram_us: Vec<(f64, u64)>,
+    /// The maximum lateness of each minute, µs.
+    pub loop_per_minute_max_us: Vec<f64>,
+    pub probe_per_minute_max_us: Vec<f64>,
+    /// How long the soak ran (the last minute may be partial).
+    pub duration_s: f64,
+    pub period_us: f64,
+    /// The loop's tick-lateness p99 budget, µs.
+    pub lateness_p99_budget_us: f64,
+}
+
+impl SoakSeries {
+    /// From the soak's report, as `afsmc soak` writes it.
+    pub fn new(config: &afsmc_common::Config, soak: &crate::soak::SoakReport) -> Self {
+        let load = match soak.environment.load_threads {
+            0 => "no load".to_string(),
+            1 => "1 busy thread as load".to_string(),
+            n => format!("{n} busy threads as load"),
+        };
+        Self {
+            label: format!(
+                "{} soak at {:.0} Hz, {load}, {}",
+                duration_label(soak.report.duration_s),
+                1e9 / soak.report.period_ns as f64,
+                soak.environment.scheduling
+            ),
+            loop_histogram_us: soak.lateness_histogram_us.clone(),
+            probe_histogram_us: soak.probe_histogram_us.clone(),
+            loop_per_minute_max_us: soak.per_minute_max_lateness_us.clone(),
+            probe_per_minute_max_us: soak.per_minute_max_probe_us.clone(),
+            duration_s: soak.report.duration_s,
+            period_us: soak.report.period_ns as f64 / 1e3,
+            lateness_p99_budget_us: config.soak.lateness_p99_budget_us,
+        }
+    }
+}
+
+/// "10 min", "1 h 30 min", "45 s".
+fn duration_label(seconds: f64) -> String {
+    let s = seconds.round() as u64;
+    match (s / 3600, (s % 3600) / 60, s % 60) {
+        (0, 0, sec) => format!("{sec} s"),
+        (0, m, 0) => format!("{m} min"),
+        (0, m, sec) => format!("{m} min {sec} s"),
+        (h, 0, _) => format!("{h} h"),
+        (h, m, _) => format!("{h} h {m} min"),
+    }
+}
+
+/// A log-axis tick label: 1, 10, 100, 1000, 10000; 0.5 below 1.
+fn log_tick_label(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// Writes `lateness-histogram.png` and `lateness-per-minute.png` into a soak's folder.
+pub fn write_soak_plots(out_dir: &Path, soak: &SoakSeries) -> Result<Vec<Figure>, PlotError> {
+    let markers_x = vec![
+        Marker {
+            label: format!("p99 budget {} µs", soak.lateness_p99_budget_us),
+            at: soak.lateness_p99_budget_us,
+        },
+        Marker {
+            label: format!("one period, {} µs", soak.period_us),
+            at: soak.period_us,
+        },
+    ];
+    plot_lateness_histogram(
+        &out_dir.join("lateness-histogram.png"),
+        &format!(
+            "Tick lateness, control loop and timer probe — {}",
+            soak.label
+        ),
+        &soak.loop_histogram_us,
+        &soak.probe_histogram_us,
+        &markers_x,
+    )?;
+    plot_per_minute_maxima(
+        &out_dir.join("lateness-per-minute.png"),
+        &format!("Largest tick lateness of each minute — {}", soak.label),
+        &soak.loop_per_minute_max_us,
+        &soak.probe_per_minute_max_us,
+        soak.duration_s / 60.0,
+        &markers_x[1..],
+    )?;
+    Ok(vec![
+        Figure {
+            file: "lateness-histogram.png".into(),
+            caption: "How late each tick woke, the control loop against the bare timer probe \
+                      on the same CPU in the same run: ticks per bucket on a log scale (the \
+                      OSADL latency plot); buckets are 25 % wide, so both axes are logarithmic."
+                .into(),
+        },
+        Figure {
+            file: "lateness-per-minute.png".into(),
+            caption: "The largest lateness of each minute, loop and probe: drift, and stalls \
+                      of the machine that both see."
+                .into(),
+        },
+    ])
+}
+
+/// The lateness histogram of a soak, control loop and timer probe on one chart, ticks per
+/// bucket on a log scale over lateness (the OSADL latency plot). Each entry is (bucket
+/// upper edge in µs, count), buckets [`SOAK_BUCKET_RATIO`] apart as `Hist::buckets_us`
+/// gives them, so the lateness axis is logarithmic too and every bucket is as wide.
+/// `markers` are vertical lines (the budget, the period).
 pub fn plot_lateness_histogram(
     path: &Path,
     title: &str,
     loop_us: &[(f64, u64)],
     probe_us: &[(f64, u64)],
+    markers: &[Marker],
 ) -> Result<(), PlotError> {
     ensure_font()?;
     let err = draw_error(path);
-    let all = loop_us.iter().chain(probe_us);
-    let mut edges: Vec<f64> = all.clone().map(|(x, _)| *x).collect();
-    edges.sort_by(f64::total_cmp);
-    edges.dedup();
-    let width = edges
-        .windows(2)
-        .map(|w| w[1] - w[0])
-        .filter(|d| *d > 0.0)
+    let all = || {
+        loop_us
+            .iter()
+            .chain(probe_us)
+            .filter(|(x, c)| *c > 0 && *x > 0.0)
+    };
+    let lo = all()
+        .map(|(x, _)| x / SOAK_BUCKET_RATIO)
         .fold(f64::INFINITY, f64::min);
-    let width = if width.is_finite() { width } else { 1.0 };
-    let max_count = all.clone().map(|(_, c)| *c).max().unwrap_or(0);
-    let (Some(x0), Some(x1)) = (edges.first(), edges.last()) else {
+    let hi = all().map(|(x, _)| *x).fold(0.0, f64::max);
+    let max_count = all().map(|(_, c)| *c).max().unwrap_or(0);
+    if !lo.is_finite() || max_count == 0 {
         return Err(PlotError::Empty {
             path: path.display().to_string(),
             why: "no histogram bins".into(),
         });
-    };
-    let (x0, x1) = (x0.min(0.0), x1 + width);
-    let y_top = (max_count.max(1) as f64) * 3.0;
+    }
+    // The markers stay in view: the period is where lateness becomes a miss.
+    let hi_view = markers.iter().map(|m| m.at).fold(hi, f64::max);
+    let (x0, x1) = (lo / 1.5, hi_view * 1.5);
+    let (y0, y1) = (0.5, max_count as f64 * 4.0);
 
     let root = BitMapBackend::new(path, (1400, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FAMILY, 24).into_font().style(FontStyle::Bold))
+    let body = root
+        .titled(title, (FAMILY, 24).into_font().style(FontStyle::Bold))
+        .map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&body)
         .margin(16)
         .x_label_area_size(56)
-        .y_label_area_size(96)
-        .build_cartesian_2d(x0..x1, (0.5f64..y_top).log_scale())
+        .y_label_area_size(110)
+        .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
         .map_err(|e| err(&e))?;
-    let x_fmt = |v: &f64| tick_label(*v, x1 - x0);
-    let y_fmt = |v: &f64| format!("{v:.0e}");
     chart
         .configure_mesh()
-        .x_desc("lateness: wake − deadline (µs)")
-        .y_desc("ticks (log scale)")
-        .x_label_formatter(&x_fmt)
-        .y_label_formatter(&y_fmt)
+        .x_desc("lateness: wake-up − deadline (µs, log scale)")
+        .y_desc("ticks per bucket (log scale)")
+        .x_label_formatter(&|v: &f64| log_tick_label(*v))
+        .y_label_formatter(&|v: &f64| log_tick_label(*v))
         .label_style((FAMILY, 15))
         .axis_desc_style((FAMILY, 17))
         .bold_line_style(RGBColor(200, 200, 200).stroke_width(1))
         .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
         .draw()
         .map_err(|e| err(&e))?;
+    let grey = RGBColor(90, 90, 90);
+    for m in markers.iter().filter(|m| m.at > x0 && m.at < x1) {
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(m.at, y0), (m.at, y1)],
+                6,
+                6,
+                grey.stroke_width(1),
+            ))
+            .map_err(|e| err(&e))?;
+        // The label just right of the line, a decade and a half below the top: under
+        // the legend, above where a tail usually runs.
+        chart
+            .draw_series(std::iter::once(Text::new(
+                m.label.clone(),
+                (m.at * 1.04, y1 / 30.0),
+                (FAMILY, 15).into_font().color(&grey),
+            )))
+            .map_err(|e| err(&e))?;
+    }
     for (label, bins, color) in [
-        ("control loop", loop_us, PALETTE[0]),
-        ("timer probe (same run)", probe_us, PALETTE[1]),
+        ("control loop (plant wake-up)", loop_us, PALETTE[0]),
+        (
+            "timer probe (bare OS timer, same CPU, same run)",
+            probe_us,
+            PALETTE[1],
+        ),
     ] {
-        if bins.is_empty() {
+        let mut sorted: Vec<(f64, u64)> = bins
+            .iter()
+            .copied()
+            .filter(|(x, c)| *c > 0 && *x > 0.0)
+            .collect();
+        if sorted.is_empty() {
             continue;
         }
-        let total: u64 = bins.iter().map(|(_, c)| c).sum();
-        let mut sorted: Vec<(f64, u64)> = bins.to_vec();
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
-        // A step outline; empty bins drop to the floor so the two outlines stay readable.
-        let floor = 0.5;
-        let mut outline = vec![(sorted[0].0, floor)];
-        for (edge, count) in &sorted {
-            let y = if *count == 0 { floor } else { *count as f64 };
-            outline.push((*edge, y));
-            outline.push((*edge + width, y));
+        let total: u64 = sorted.iter().map(|(_, c)| c).sum();
+        let worst = sorted.last().map_or(0.0, |b| b.0);
+        // A step outline; between buckets that are not neighbours it drops to the floor.
+        let mut outline: Vec<(f64, f64)> = Vec::with_capacity(4 * sorted.len());
+        let mut previous_upper: Option<f64> = None;
+        for &(upper, count) in &sorted {
+            let lower = upper / SOAK_BUCKET_RATIO;
+            let adjacent = previous_upper.is_some_and(|p| (lower / p - 1.0).abs() < 0.02);
+            if !adjacent {
+                if let Some(p) = previous_upper {
+                    outline.push((p, y0));
+                }
+                outline.push((lower, y0));
+            }
+            outline.push((lower, count as f64));
+            outline.push((upper, count as f64));
+            previous_upper = Some(upper);
         }
-        if let Some(&(x, _)) = outline.last() {
-            outline.push((x, floor));
+        if let Some(p) = previous_upper {
+            outline.push((p, y0));
         }
         let style = color.stroke_width(2);
         chart
             .draw_series(LineSeries::new(outline, style))
             .map_err(|e| err(&e))?
-            .label(format!("{label}, {total} ticks"))
+            .label(format!("{label}: {total} ticks, worst ≤ {worst:.0} µs"))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
     }
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
+        .background_style(WHITE.mix(0.9))
         .border_style(BLACK)
         .label_font((FAMILY, 16))
         .draw()
@@ -631,59 +844,128 @@ pub fn plot_lateness_histogram(
     root.present().map_err(|e| err(&e))
 }
 
-/// The maximum lateness of each minute of a soak, loop and probe. Each entry is
-/// (minute since the start, maximum lateness in µs).
+/// The largest lateness of each minute of a soak, loop and probe, on a log scale (a stall
+/// of the machine is a thousand times the usual). `minutes` is the soak's length: a last,
+/// partial minute is drawn as long as it was. `markers` are horizontal lines.
 pub fn plot_per_minute_maxima(
     path: &Path,
     title: &str,
-    loop_max_us: &[(f64, f64)],
-    probe_max_us: &[(f64, f64)],
+    loop_max_us: &[f64],
+    probe_max_us: &[f64],
+    minutes: f64,
+    markers: &[Marker],
 ) -> Result<(), PlotError> {
     ensure_font()?;
-    if loop_max_us.is_empty() && probe_max_us.is_empty() {
+    let err = draw_error(path);
+    let steps = |maxima: &[f64]| -> Vec<(f64, f64)> {
+        let mut out = Vec::with_capacity(2 * maxima.len());
+        for (i, &v) in maxima.iter().enumerate() {
+            let (a, b) = (i as f64, (i as f64 + 1.0).min(minutes.max(i as f64)));
+            if v > 0.0 && v.is_finite() && b > a {
+                out.push((a, v));
+                out.push((b, v));
+            }
+        }
+        out
+    };
+    let (loop_steps, probe_steps) = (steps(loop_max_us), steps(probe_max_us));
+    let values = || loop_steps.iter().chain(&probe_steps).map(|p| p.1);
+    let lo = values().fold(f64::INFINITY, f64::min);
+    let hi = values().fold(0.0, f64::max);
+    if !lo.is_finite() {
         return Err(PlotError::Empty {
             path: path.display().to_string(),
             why: "no per-minute maxima".into(),
         });
     }
-    let last_minute = loop_max_us
+    let hi_view = markers.iter().map(|m| m.at).fold(hi, f64::max);
+    let lo_view = markers.iter().map(|m| m.at).fold(lo, f64::min);
+    let x1 = loop_steps
         .iter()
-        .chain(probe_max_us)
-        .map(|(m, _)| *m)
-        .fold(0.0, f64::max);
-    let mut series = vec![Series::new(
-        "control loop, max per minute",
-        PALETTE[0],
-        loop_max_us.to_vec(),
-    )];
-    if !probe_max_us.is_empty() {
-        series.push(
-            Series::new(
-                "timer probe, max per minute",
-                PALETTE[1],
-                probe_max_us.to_vec(),
-            )
-            .dashed(),
-        );
-    }
-    let mut panel = Panel {
-        caption: String::new(),
-        x_label: "time since start (min)".into(),
-        y_label: "max lateness (µs)".into(),
-        x_range: (0.0, last_minute.max(1.0)),
-        series,
-        empty_note: "no data".into(),
-        include_zero: false,
-    };
-    // A maximum is read against zero, not against the smallest maximum.
-    panel.include_zero = true;
-    let err = draw_error(path);
+        .chain(&probe_steps)
+        .map(|p| p.0)
+        .fold(1.0, f64::max);
+
     let root = BitMapBackend::new(path, (1400, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let body = root
         .titled(title, (FAMILY, 24).into_font().style(FontStyle::Bold))
         .map_err(|e| err(&e))?;
-    draw_panel(&body, &panel, path)?;
+    let mut chart = ChartBuilder::on(&body)
+        .margin(16)
+        .x_label_area_size(56)
+        .y_label_area_size(110)
+        .build_cartesian_2d(0.0..x1, (lo_view / 2.0..hi_view * 3.0).log_scale())
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("time since the start (min); one step per minute")
+        .y_desc("largest lateness in the minute (µs, log scale)")
+        .x_label_formatter(&|v: &f64| tick_label(*v, x1))
+        .y_label_formatter(&|v: &f64| log_tick_label(*v))
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 17))
+        .bold_line_style(RGBColor(200, 200, 200).stroke_width(1))
+        .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
+        .draw()
+        .map_err(|e| err(&e))?;
+    let grey = RGBColor(90, 90, 90);
+    for m in markers {
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(0.0, m.at), (x1, m.at)],
+                6,
+                6,
+                grey.stroke_width(1),
+            ))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                m.label.clone(),
+                (x1 * 0.01, m.at * 1.25),
+                (FAMILY, 15).into_font().color(&grey),
+            )))
+            .map_err(|e| err(&e))?;
+    }
+    for (label, points, color, dashed) in [
+        (
+            "control loop, largest per minute",
+            loop_steps,
+            PALETTE[0],
+            false,
+        ),
+        (
+            "timer probe, largest per minute",
+            probe_steps,
+            PALETTE[1],
+            true,
+        ),
+    ] {
+        if points.is_empty() {
+            continue;
+        }
+        let style = color.stroke_width(2);
+        // A staircase: each minute's maximum held over the whole minute.
+        let anno = if dashed {
+            chart
+                .draw_series(DashedLineSeries::new(points, 8, 5, style))
+                .map_err(|e| err(&e))?
+        } else {
+            chart
+                .draw_series(LineSeries::new(points, style))
+                .map_err(|e| err(&e))?
+        };
+        anno.label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .label_font((FAMILY, 16))
+        .draw()
+        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }
 

@@ -25,6 +25,20 @@ fn stats_row(out: &mut String, name: &str, s: &Option<Stats>) {
     }
 }
 
+/// A "## Figures" section embedding `figures` by their file names, each with its
+/// caption; empty when there are none. `report.md` and `soak.md` both use it.
+pub fn figures_section(figures: &[Figure]) -> String {
+    let mut md = String::new();
+    if !figures.is_empty() {
+        let _ = writeln!(md, "## Figures\n");
+        for f in figures {
+            let alt = f.file.trim_end_matches(".png");
+            let _ = writeln!(md, "![{alt}]({})\n\n*{}*\n", f.file, f.caption);
+        }
+    }
+    md
+}
+
 /// Markdown text of the report; `figures` are embedded by their file names.
 pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
     let mut md = String::new();
@@ -57,13 +71,7 @@ pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
         }
     );
 
-    if !figures.is_empty() {
-        let _ = writeln!(md, "## Figures\n");
-        for f in figures {
-            let alt = f.file.trim_end_matches(".png");
-            let _ = writeln!(md, "![{alt}]({})\n\n*{}*\n", f.file, f.caption);
-        }
-    }
+    md.push_str(&figures_section(figures));
 
     let t = &report.tracking;
     let _ = writeln!(md, "## Tracking and chattering\n");

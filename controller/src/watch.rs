@@ -118,6 +118,8 @@ pub struct WatchState {
     /// Seconds of history the charts show.
     pub window_s: f64,
     epoch: Option<u64>,
+    /// Plant epochs seen since attaching: more than one means the plant restarted.
+    epochs_seen: u64,
     /// (t, x1, u_applied, round trip µs, lateness µs, flags) of the plant, newest last.
     plant: VecDeque<PlantPoint>,
     /// (t, xd, u, ĝ, e) of the controller, newest last.
@@ -159,6 +161,7 @@ impl WatchState {
             instance: instance.into(),
             window_s,
             epoch: None,
+            epochs_seen: 0,
             plant: VecDeque::new(),
             controller: VecDeque::new(),
             plant_rows: 0,
@@ -177,6 +180,7 @@ impl WatchState {
     fn epoch_seen(&mut self, epoch: u64) {
         if self.epoch != Some(epoch) {
             self.epoch = Some(epoch);
+            self.epochs_seen += 1;
             self.plant.clear();
             self.controller.clear();
         }
@@ -234,7 +238,11 @@ impl WatchState {
     pub fn plant_status(&mut self, s: &PlantStatus) {
         self.plant_status.insert(s.pid, *s);
         if s.final_status == 1 && self.ended.is_none() {
-            self.ended = Some(format!("the plant finished at tick {}", s.ticks));
+            self.ended = Some(format!(
+                "the plant finished its run ({} ticks, k = 0..{})",
+                s.ticks,
+                s.ticks.saturating_sub(1)
+            ));
         }
     }
 
@@ -401,12 +409,15 @@ pub fn render(frame: &mut Frame, state: &WatchState) {
             ),
         ]),
         Line::from(format!(
-            "epoch {} · tick {} · t = {:.3} s · {} plant rows, {} controller rows since attaching",
-            state.epoch.map_or_else(|| "—".into(), |e| e.to_string()),
+            "tick {} · t = {:.3} s · {} plant rows, {} controller rows since attaching{}",
             tick.map_or_else(|| "—".into(), |k| k.to_string()),
             t1,
             state.plant_rows,
-            state.controller_rows
+            state.controller_rows,
+            match state.epochs_seen {
+                0 | 1 => String::new(),
+                n => format!(" · the plant restarted {}× (charts start over)", n - 1),
+            }
         )),
     ];
     frame.render_widget(Paragraph::new(head), header);
@@ -511,7 +522,9 @@ fn render_numbers(frame: &mut Frame, area: Rect, state: &WatchState) {
             },
         )
     };
-    let safe = if state.in_safe_state() {
+    // Once the run has ended the controller's watchdog puts it in the safe state, as it
+    // should: no alarm then.
+    let safe = if state.in_safe_state() && state.ended.is_none() {
         Span::styled(
             " IN SAFE STATE ",
             Style::default().fg(Color::Black).bg(Color::Red),
@@ -569,7 +582,8 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
     let instance = options.instance.as_str();
     check_instance(instance)?;
     let names = ServiceNames::new(instance);
-    let node = iox::create_node(&format!("watch-{}", std::process::id()))?;
+    // The node is named after the instance, so what a watcher leaves is found with it.
+    let node = iox::create_node(&format!("watch-{instance}-{}", std::process::id()))?;
     let busy = |e: IpcError| match e {
         IpcError::Port { detail, .. } => WatchError::Busy {
             instance: instance.into(),

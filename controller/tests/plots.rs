@@ -118,23 +118,51 @@ fn compare_overlays_runs_and_prints_them_beside_table_1() {
     assert!(missing.to_string().contains("report.json"), "{missing}");
 }
 
+/// A soak's series as `soak.json` holds them: log buckets 25 % apart, a peak near
+/// 30 µs, a tail to 100 ms; 10.5 minutes.
+fn soak_series() -> plots::SoakSeries {
+    let buckets = |peak: f64, scale: f64| -> Vec<(f64, u64)> {
+        (0..60)
+            .map(|i| plots::SOAK_BUCKET_RATIO.powi(i))
+            .map(|upper| {
+                let distance = (upper / peak).ln().abs();
+                (upper, (scale * (-2.0 * distance).exp()) as u64)
+            })
+            .filter(|(_, c)| *c > 0)
+            .collect()
+    };
+    plots::SoakSeries {
+        label: "10 min 30 s soak at 1000 Hz, no load, SCHED_OTHER (normal)".into(),
+        loop_histogram_us: buckets(32.0, 200_000.0),
+        probe_histogram_us: buckets(28.0, 250_000.0),
+        loop_per_minute_max_us: (0..11)
+            .map(|m| 100.0 * (1.0 + (m % 4) as f64 * 30.0))
+            .collect(),
+        probe_per_minute_max_us: (0..11)
+            .map(|m| 80.0 * (1.0 + (m % 4) as f64 * 30.0))
+            .collect(),
+        duration_s: 630.0,
+        period_us: 1000.0,
+        lateness_p99_budget_us: 200.0,
+    }
+}
+
 #[test]
-fn soak_plots_draw_from_plain_slices() {
+fn a_soak_writes_its_histogram_and_per_minute_maxima() {
     let dir = scratch("soak");
-    let loop_us: Vec<(f64, u64)> = (0..200)
-        .map(|i| (i as f64, 100_000 >> (i / 10).min(16)))
-        .collect();
-    let probe_us: Vec<(f64, u64)> = (0..120)
-        .map(|i| (i as f64, 80_000 >> (i / 8).min(16)))
-        .collect();
-    let hist = dir.join("lateness.png");
-    plots::plot_lateness_histogram(&hist, "Tick lateness, 1 h soak", &loop_us, &probe_us).unwrap();
-    assert_png(&hist, 15_000);
-    let minutes: Vec<(f64, f64)> = (0..60).map(|m| (m as f64, 40.0 + (m % 7) as f64)).collect();
-    let probe: Vec<(f64, f64)> = (0..60).map(|m| (m as f64, 30.0 + (m % 5) as f64)).collect();
-    let maxima = dir.join("maxima.png");
-    plots::plot_per_minute_maxima(&maxima, "Per-minute maximum lateness", &minutes, &probe)
-        .unwrap();
-    assert_png(&maxima, 15_000);
-    assert!(plots::plot_lateness_histogram(&hist, "empty", &[], &[]).is_err());
+    let figures = plots::write_soak_plots(&dir, &soak_series()).unwrap();
+    assert_eq!(
+        figures.iter().map(|f| f.file.as_str()).collect::<Vec<_>>(),
+        ["lateness-histogram.png", "lateness-per-minute.png"]
+    );
+    for f in &figures {
+        assert_png(&dir.join(&f.file), 15_000);
+    }
+    let md = report_md::figures_section(&figures);
+    assert!(
+        md.contains("![lateness-histogram](lateness-histogram.png)"),
+        "{md}"
+    );
+    let empty = plots::SoakSeries::default();
+    assert!(plots::write_soak_plots(&dir, &empty).is_err());
 }

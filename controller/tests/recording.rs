@@ -6,6 +6,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::process::Command;
 use std::sync::atomic::AtomicBool;
 
 use afsmc_common::{Config, Scenario};
@@ -113,6 +114,106 @@ fn the_recording_has_every_tick_of_every_channel_in_order() {
     let metadata = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
     assert_eq!(metadata.metadata["controller"], "afsmc");
     assert!(metadata.metadata["config.toml"].contains("period-ns"));
+}
+
+/// The text of `key`'s value in a flat JSON object as the writer wrote it (a number,
+/// `null`, `true`), so a number compares exactly, parsed by Rust, not by a JSON reader.
+fn raw_field<'a>(json: &'a str, key: &str) -> &'a str {
+    let needle = format!("\"{key}\":");
+    let at = json
+        .find(&needle)
+        .unwrap_or_else(|| panic!("no {key} in {json}"))
+        + needle.len();
+    let rest = &json[at..];
+    &rest[..rest.find([',', '}']).unwrap()]
+}
+
+/// Whether the recording's text and the CSV's text are the same value: the same f64 bit
+/// for bit, or null where the CSV cell is empty (a tick the controller did not answer).
+fn same_value(recorded: &str, csv: &str) -> bool {
+    if csv.is_empty() {
+        return recorded == "null";
+    }
+    recorded.parse::<f64>().map(f64::to_bits) == csv.parse::<f64>().map(f64::to_bits)
+}
+
+#[test]
+fn the_recording_in_a_run_folder_has_every_row_of_its_telemetry_on_every_channel() {
+    // The real command, as a user runs it; the recording is what it leaves.
+    let dir = scratch("run-folder");
+    let output = Command::new(env!("CARGO_BIN_EXE_afsmc"))
+        .args(["run", "--mode", "inprocess", "--duration", "2", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "afsmc run failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap();
+    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let rows: Vec<BTreeMap<&str, &str>> = lines
+        .map(|l| header.iter().copied().zip(l.split(',')).collect())
+        .collect();
+    // Ticks k = 0..N: N + 1 rows.
+    assert_eq!(report["ticks"], 2000);
+    assert_eq!(rows.len(), 2001);
+
+    // Every channel's messages, in file order, as the writer wrote them.
+    let bytes = std::fs::read(dir.join("recording.mcap")).unwrap();
+    let mut by_topic: BTreeMap<String, Vec<(u32, u64, String)>> = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        by_topic
+            .entry(message.channel.topic.clone())
+            .or_default()
+            .push((
+                message.sequence,
+                message.log_time,
+                String::from_utf8(message.data.into_owned()).unwrap(),
+            ));
+    }
+    assert_eq!(
+        by_topic.keys().map(String::as_str).collect::<Vec<_>>(),
+        ["/afsmc/control", "/afsmc/state", "/afsmc/telemetry"]
+    );
+    let fields: [(&str, &[&str]); 3] = [
+        ("/afsmc/state", &["t", "x1", "x2", "xd", "e"]),
+        ("/afsmc/control", &["t", "u", "u_applied"]),
+        (
+            "/afsmc/telemetry",
+            &["t", "s", "f_hat", "g_hat", "h_hat", "f", "g", "flags"],
+        ),
+    ];
+    for (topic, columns) in fields {
+        let messages = &by_topic[topic];
+        assert_eq!(messages.len(), rows.len(), "{topic}: one message per tick");
+        assert!(
+            messages.windows(2).all(|w| w[1].1 > w[0].1),
+            "{topic}: log times increase"
+        );
+        for (i, (row, (sequence, _, json))) in rows.iter().zip(messages).enumerate() {
+            assert_eq!(
+                u64::from(*sequence),
+                i as u64,
+                "{topic}: message {i} is tick {i}"
+            );
+            assert_eq!(raw_field(json, "k"), row["k"], "{topic}, tick {i}");
+            assert_eq!(raw_field(json, "epoch"), row["epoch"], "{topic}, tick {i}");
+            for column in columns {
+                assert!(
+                    same_value(raw_field(json, column), row[column]),
+                    "{topic}, tick {i}: {column} is {} in the recording, {} in telemetry.csv",
+                    raw_field(json, column),
+                    row[column]
+                );
+            }
+        }
+    }
 }
 
 #[test]

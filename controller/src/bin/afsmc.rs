@@ -533,7 +533,15 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         "afsmc soak --duration {} --load {}",
         args.duration, args.load
     );
-    let markdown = soak_report.markdown(&command);
+    let mut markdown = soak_report.markdown(&command);
+    let series = afsmc_controller::plots::SoakSeries::new(&config, &soak_report);
+    match afsmc_controller::plots::write_soak_plots(&out, &series) {
+        Ok(figures) => markdown.push_str(&format!(
+            "\n{}",
+            afsmc_controller::report_md::figures_section(&figures)
+        )),
+        Err(e) => tracing::warn!("no soak plots: {e}"),
+    }
     std::fs::write(out.join("soak.md"), &markdown)
         .with_context(|| format!("cannot write {}", out.join("soak.md").display()))?;
     print!("{markdown}");
