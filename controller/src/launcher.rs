@@ -97,6 +97,8 @@ struct Collected {
     lost_rows: u64,
     /// The first tick the plant flagged the pendulum fallen.
     fallen_at: Option<u64>,
+    /// Counts and events, when no rows are kept.
+    faults: Faults,
 }
 
 impl Collected {
@@ -114,6 +116,21 @@ impl Collected {
         self.timing.add_plant(p);
         if self.keep_rows {
             self.plant_rows.push(*p);
+        } else {
+            // No rows kept (a soak): count and name the events as they come.
+            self.faults
+                .count_flags(p.seq, p.flags, p.x1_rad, p.x2_rad_s);
+            self.faults.plant_events(p.seq, p.flags);
+        }
+    }
+
+    fn add_controller(&mut self, c: &ControllerTelemetry) {
+        self.timing.add_controller(c);
+        if self.keep_rows {
+            self.controller_rows.push(*c);
+        } else {
+            self.faults
+                .count_flags(c.seq, c.flags, c.x1_rad, c.x2_rad_s);
         }
     }
 }
@@ -646,16 +663,14 @@ pub fn run_two_process(
         last: None,
         lost_rows: 0,
         fallen_at: None,
+        faults: Faults::default(),
     };
     let drain = |c: &mut Collected| {
         while let Ok(Some(s)) = plant_rx.receive() {
             c.add_plant(&s);
         }
         while let Ok(Some(s)) = controller_rx.receive() {
-            c.timing.add_controller(&s);
-            if c.keep_rows {
-                c.controller_rows.push(*s);
-            }
+            c.add_controller(&s);
         }
         while let Ok(Some(s)) = controller_status_rx.receive() {
             c.board.controller.insert(s.pid, *s);
@@ -828,6 +843,7 @@ pub fn run_two_process(
         timing: loop_timing,
         lost_rows,
         fallen_at: fallen_in_telemetry,
+        faults: streamed_faults,
         ..
     } = collected;
     let rows = join(config, &plant_rows, &controller_rows);
@@ -845,21 +861,9 @@ pub fn run_two_process(
                 ),
             );
         }
-        if row.flags & flags::DEADLINE_MISS != 0 {
-            faults.event(
-                row.k,
-                event_kind::DEADLINE_MISS,
-                "no control by the deadline: fallback applied",
-            );
-        }
-        if row.flags & flags::INJECTED_FAULT != 0 {
-            faults.event(
-                row.k,
-                event_kind::INJECTED_FAULT,
-                "a fault was injected here ([faults])",
-            );
-        }
+        faults.plant_events(row.k, row.flags);
     }
+    faults.merge(streamed_faults);
     if fallen_at.is_none() {
         if let Some(k) = fallen_in_telemetry {
             fallen_at = Some(k);

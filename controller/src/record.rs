@@ -144,8 +144,13 @@ impl Faults {
 
     /// Counts what a row's flags say.
     pub fn count_row(&mut self, row: &Row) {
-        let f = row.flags;
-        let k = row.k;
+        self.count_flags(row.k, row.flags, row.x1, row.x2);
+    }
+
+    /// Counts what one tick's flags say (the plant's and the controller's bits are
+    /// disjoint, so each side's rows can be counted on their own); x1, x2 name a
+    /// rejected state.
+    pub fn count_flags(&mut self, k: u64, f: u32, x1: f64, x2: f64) {
         if f & flags::PROJECTION != 0 {
             self.projection_active_ticks += 1;
             if self.projection_active_ticks == 1 {
@@ -189,7 +194,7 @@ impl Faults {
             self.event(
                 k,
                 event_kind::REJECTED_SAMPLE,
-                format!("state x1 = {}, x2 = {} rejected", row.x1, row.x2),
+                format!("state x1 = {x1}, x2 = {x2} rejected"),
             );
         }
         if f & flags::CONTROL_REFUSED != 0 {
@@ -198,6 +203,39 @@ impl Faults {
                 event_kind::CONTROL_REFUSED,
                 "the plant refused a control that is not finite",
             );
+        }
+    }
+}
+
+impl Faults {
+    /// The events of one tick's plant flags: a deadline miss, an injected fault.
+    pub fn plant_events(&mut self, k: u64, f: u32) {
+        if f & flags::DEADLINE_MISS != 0 {
+            self.event(
+                k,
+                event_kind::DEADLINE_MISS,
+                "no control by the deadline: fallback applied",
+            );
+        }
+        if f & flags::INJECTED_FAULT != 0 {
+            self.event(
+                k,
+                event_kind::INJECTED_FAULT,
+                "a fault was injected here ([faults])",
+            );
+        }
+    }
+
+    /// Adds what `other` counted, and its events (keeping the first few of each kind).
+    pub fn merge(&mut self, other: Faults) {
+        self.rejected_samples += other.rejected_samples;
+        self.projection_active_ticks += other.projection_active_ticks;
+        self.saturated_ticks += other.saturated_ticks;
+        self.basis_underflow_ticks += other.basis_underflow_ticks;
+        self.non_finite_controls += other.non_finite_controls;
+        self.child_exits.extend(other.child_exits);
+        for e in other.events {
+            self.event(e.tick, e.kind, e.detail);
         }
     }
 }

@@ -210,4 +210,12 @@ fn realtime_equals_lockstep_up_to_the_first_reported_miss() {
         "{}",
         r["timing"]
     );
+    // The lateness histogram holds every tick the plant ran, the skipped ones aside.
+    assert_eq!(
+        r["timing"]["tick_lateness_us"]["count"].as_u64().unwrap()
+            + r["timing"]["overruns"].as_u64().unwrap(),
+        3001,
+        "{}",
+        r["timing"]
+    );
 }

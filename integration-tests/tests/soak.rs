@@ -1,0 +1,115 @@
+//! `afsmc soak` with the real binaries: every tick is accounted for, the histograms hold
+//! as many values as there were ticks, and an injected stall shows up as misses from its
+//! tick on. Counts and orderings only: no wall-clock figure is asserted.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::time::Duration;
+
+use integration_tests::{assert_nothing_left, config_file, instance, run_afsmc, scratch};
+
+const BOUND: Duration = Duration::from_secs(300);
+const STALL_TICK: u64 = 1500;
+const STALL_MS: u64 = 50;
+
+fn u(v: &serde_json::Value) -> u64 {
+    v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
+}
+
+#[test]
+fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
+    let dir = scratch("soak");
+    let inst = instance("soak");
+    let cfg = config_file(
+        &dir,
+        &format!("[faults]\nstall-plant-at-tick = {STALL_TICK}\nstall-plant-ms = {STALL_MS}\n"),
+    );
+    let out = dir.join("soak");
+    let out_s = out.display().to_string();
+    let (status, text) = run_afsmc(
+        &[
+            "soak",
+            "--duration",
+            "3s",
+            "--load",
+            "1",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+        BOUND,
+    );
+    // The verdict may pass or fail on a shared machine (exit 0 or 1); nothing else.
+    assert!(matches!(status.code(), Some(0 | 1)), "{status}\n{text}");
+    assert_nothing_left(&inst);
+
+    let soak: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
+    let markdown = std::fs::read_to_string(out.join("soak.md")).unwrap();
+    assert!(markdown.contains("## Exceedances"), "{markdown}");
+    assert_eq!(
+        soak["pass"].as_bool().unwrap(),
+        status.code() == Some(0),
+        "the exit code follows the verdict"
+    );
+
+    let t = &soak["timing"];
+    let ticks = u(&soak["ticks"]) + 1; // k = 0 ..= N
+    assert_eq!(ticks, 3001);
+    let misses = u(&t["deadline_misses"]);
+    let skipped = u(&t["overruns"]);
+    // Every tick is on time or missed; every tick the plant ran is in the lateness
+    // histogram, the skipped ones aside.
+    assert_eq!(u(&t["round_trip_us"]["count"]) + misses, ticks, "{t}");
+    assert_eq!(u(&t["tick_lateness_us"]["count"]) + skipped, ticks, "{t}");
+    assert!(
+        u(&t["probe_lateness_us"]["count"]) > 0,
+        "the probe ran: {t}"
+    );
+
+    // The stall: the plant holds tick 1500 for 50 ms, so that tick misses its deadline
+    // and at least the 49 deadlines that pass meanwhile are skipped.
+    let injected: Vec<u64> = soak["faults"]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "injected-fault")
+        .map(|e| u(&e["tick"]))
+        .collect();
+    assert_eq!(injected, vec![STALL_TICK], "{}", soak["faults"]);
+    assert!(skipped >= STALL_MS - 1, "{skipped} skipped ticks");
+    assert!(misses >= STALL_MS, "{misses} misses");
+
+    // Exceedances nest, and each histogram's buckets add up to its count.
+    for row in soak["exceedance"].as_array().unwrap() {
+        let (n, a, b, c) = (
+            u(&row["count"]),
+            u(&row["over_50us"]),
+            u(&row["over_100us"]),
+            u(&row["over_one_period"]),
+        );
+        assert!(c <= b && b <= a && a <= n, "{row}");
+    }
+    for (name, count) in [
+        ("lateness_histogram_us", &t["tick_lateness_us"]["count"]),
+        ("probe_histogram_us", &t["probe_lateness_us"]["count"]),
+    ] {
+        let total: u64 = soak[name]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|bucket| u(&bucket[1]))
+            .sum();
+        assert_eq!(total, u(count), "{name}");
+    }
+    // One (partial) minute, one maximum per series.
+    assert_eq!(
+        soak["per_minute_max_lateness_us"].as_array().unwrap().len(),
+        1
+    );
+    assert_eq!(soak["per_minute_max_probe_us"].as_array().unwrap().len(), 1);
+}
