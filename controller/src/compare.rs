@@ -174,8 +174,11 @@ pub fn plot_overlay(path: &Path, runs: &[RunData]) -> Result<(), PlotError> {
             color,
             zip(&run.t, &run.x1),
         ));
-        control
-            .push(Series::new(format!("u — {}", run.label()), color, zip(&run.t, &run.u)).width(1));
+        // A chattering u is a band of thin lines; a smooth one reads better thicker.
+        let width = if variation(run) > 100.0 { 1 } else { 2 };
+        control.push(
+            Series::new(format!("u — {}", run.label()), color, zip(&run.t, &run.u)).width(width),
+        );
     }
     // Each reference once: the first run's in black, any run's that differs (the paper's
     // profile tracks 0.1·sin(πt), liu's 0.1·sin t) dashed in that run's colour.
@@ -256,8 +259,24 @@ fn number(v: &serde_json::Value) -> Option<f64> {
     v.as_f64()
 }
 
+/// Four significant digits: plain between 0.01 and 10⁴ (1.162, 1372), else
+/// scientific (7.0886e-5), so small errors and large variations both read at a glance.
 fn cell(v: Option<f64>) -> String {
-    v.map_or_else(|| "—".to_string(), |v| format!("{v:.4e}"))
+    v.map_or_else(
+        || "—".to_string(),
+        |v| {
+            if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
+                let decimals = if v == 0.0 {
+                    0
+                } else {
+                    (3.0 - v.abs().log10().floor()).max(0.0) as usize
+                };
+                format!("{v:.decimals$}")
+            } else {
+                format!("{v:.4e}")
+            }
+        },
+    )
 }
 
 /// The runs' metrics side by side, then the ITSE of each against the paper's Table 1.

@@ -11,8 +11,24 @@ use crate::plots::{self, Figure};
 use crate::record::{Report, Row, Stats, PAPER_TABLE_1};
 use crate::recording;
 
+/// Four significant digits: plain between 0.01 and 10⁴ (1.162, 1372), else
+/// scientific (7.0886e-5), so small errors and large variations both read at a glance.
 fn cell(v: Option<f64>) -> String {
-    v.map_or_else(|| "—".to_string(), |v| format!("{v:.4e}"))
+    v.map_or_else(
+        || "—".to_string(),
+        |v| {
+            if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
+                let decimals = if v == 0.0 {
+                    0
+                } else {
+                    (3.0 - v.abs().log10().floor()).max(0.0) as usize
+                };
+                format!("{v:.decimals$}")
+            } else {
+                format!("{v:.4e}")
+            }
+        },
+    )
 }
 
 fn stats_row(out: &mut String, name: &str, s: &Option<Stats>) {

@@ -364,11 +364,27 @@ fn fmt(v: f64) -> String {
     }
 }
 
+/// An axis label with as many digits as the axis' span needs: "0.11", "0", "-1.26".
+fn axis_label(v: f64, span: f64) -> String {
+    if !v.is_finite() {
+        return "—".into();
+    }
+    if v.abs() < span * 5e-3 {
+        return "0".into();
+    }
+    if span < 1e-3 || v.abs() >= 1e5 {
+        return format!("{v:.2e}");
+    }
+    let decimals = (2.0 - span.log10().floor()).clamp(0.0, 7.0) as usize;
+    format!("{v:.decimals$}")
+}
+
 fn axis_labels(b: [f64; 2]) -> Vec<Span<'static>> {
+    let span = b[1] - b[0];
     vec![
-        Span::raw(fmt(b[0])),
-        Span::raw(fmt(0.5 * (b[0] + b[1]))),
-        Span::raw(fmt(b[1])),
+        Span::raw(axis_label(b[0], span)),
+        Span::raw(axis_label(0.5 * (b[0] + b[1]), span)),
+        Span::raw(axis_label(b[1], span)),
     ]
 }
 
@@ -760,6 +776,14 @@ mod tests {
             ..PlantStatus::default()
         });
         assert!(s.ended.as_deref().is_some_and(|w| w.contains("20001")));
+    }
+
+    #[test]
+    fn axis_labels_round_to_the_span() {
+        assert_eq!(axis_label(-1.195e-4, 0.22), "0");
+        assert_eq!(axis_label(0.110, 0.22), "0.110");
+        assert_eq!(axis_label(-1.264, 2.5), "-1.26");
+        assert_eq!(axis_label(14.403, 10.0), "14.4");
     }
 
     #[test]

@@ -220,7 +220,7 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
 
     // Live: the instance's name, its charts and numbers, and a tick that moves on.
     let live = tmux.wait_for("LIVE with the first seconds of telemetry", |s| {
-        s.contains("LIVE") && number_after(s, "· tick ").is_some_and(|k| k >= 1000.0)
+        s.contains("LIVE") && number_after(s, "\ntick ").is_some_and(|k| k >= 1000.0)
     });
     for needle in [
         &format!("afsmc watch — instance {inst}"),
@@ -247,9 +247,9 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
         number_after(&live, "round trip (µs)     p50").is_some_and(|v| v > 0.0),
         "a round-trip median on screen:\n{live}"
     );
-    let first_tick = number_after(&live, "· tick ").unwrap();
+    let first_tick = number_after(&live, "\ntick ").unwrap();
     tmux.wait_for("a later tick", |s| {
-        number_after(s, "· tick ").is_some_and(|k| k > first_tick)
+        number_after(s, "\ntick ").is_some_and(|k| k > first_tick)
     });
     std::fs::write(dir.join("watch-live.txt"), &live).unwrap();
 
@@ -266,7 +266,7 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
     let g_last: f64 = last["g_hat"].parse().unwrap();
     let e_last: f64 = last["e"].parse().unwrap();
     assert_eq!(
-        number_after(&ended, "· tick "),
+        number_after(&ended, "\ntick "),
         Some(k_last),
         "the last tick shown is the run's last:\n{ended}"
     );
@@ -282,6 +282,18 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
         shown_as(e_shown, e_last),
         "e shown {e_shown}, last e of the run {e_last}:\n{ended}"
     );
+    // The watched run wrote all it writes unwatched.
+    for file in [
+        "report.json",
+        "report.md",
+        "recording.mcap",
+        "tracking.png",
+        "control.png",
+        "estimates.png",
+        "sliding.png",
+    ] {
+        assert!(out.join(file).is_file(), "the run wrote no {file}");
+    }
     let r = report(&out);
     assert_eq!(r["mode"], "realtime");
     assert_eq!(r["interrupted"], false);
