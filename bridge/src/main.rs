@@ -83,6 +83,9 @@ enum Command {
         /// Round trips before the measured window.
         #[arg(long, default_value_t = 500)]
         warmup: u64,
+        /// Also write every measured round trip (ns), one per line, to this file.
+        #[arg(long, value_name = "FILE")]
+        samples_out: Option<PathBuf>,
     },
 }
 
@@ -163,6 +166,7 @@ fn main() -> ExitCode {
             rate_hz,
             duration_s,
             warmup,
+            samples_out,
         } => afsmc_bridge::ping(
             listen,
             connect,
@@ -171,6 +175,7 @@ fn main() -> ExitCode {
             rate_hz,
             Duration::try_from_secs_f64(duration_s).unwrap_or(Duration::from_secs(10)),
             warmup,
+            samples_out.as_deref(),
             &stop,
         )
         .map(|report| println!("{}", report.json()))

@@ -112,7 +112,8 @@ pub fn pong(
 }
 
 /// Sends `ping_bytes`-byte pings at `rate_hz` (0: as fast as the answers come) for
-/// `duration` after `warmup` round trips, and reports the round trips.
+/// `duration` after `warmup` round trips, and reports the round trips; with
+/// `samples_out`, also writes every measured round trip (ns), one per line, there.
 #[allow(clippy::too_many_arguments)]
 pub fn ping(
     listen: Vec<String>,
@@ -122,6 +123,7 @@ pub fn ping(
     rate_hz: f64,
     duration: Duration,
     warmup: u64,
+    samples_out: Option<&std::path::Path>,
     stop: &AtomicBool,
 ) -> Result<PingReport, BridgeError> {
     let session = session((listen, connect))?;
@@ -176,6 +178,11 @@ pub fn ping(
         }
     })?;
     let (mut lost, mut skipped, mut k, mut done) = (0u64, 0u64, 0u64, 0u64);
+    let mut samples = Vec::with_capacity(if samples_out.is_some() {
+        (duration.as_secs_f64() * rate_hz.max(10_000.0)) as usize
+    } else {
+        0
+    });
     let mut start = iox::monotonic_ns() + 2 * period_ns;
     let mut measure_from = (warmup == 0).then(iox::monotonic_ns);
     let end_ns = |from: u64| from + duration.as_nanos() as u64;
@@ -201,6 +208,9 @@ pub fn ping(
         match (answered, measure_from) {
             (Some(at), Some(_)) => {
                 let _ = hist.record((at - sent).max(1));
+                if samples_out.is_some() {
+                    samples.push(at - sent);
+                }
             }
             (None, Some(_)) => lost += 1,
             _ => {}
@@ -246,5 +256,12 @@ pub fn ping(
         skipped,
     };
     let _ = session.close().wait();
+    if let Some(path) = samples_out {
+        let text: String = samples.iter().map(|ns| format!("{ns}\n")).collect();
+        std::fs::write(path, text).map_err(|source| BridgeError::Os {
+            what: "cannot write the round-trip samples",
+            source,
+        })?;
+    }
     Ok(report)
 }
