@@ -53,6 +53,8 @@ fn run_folder(name: &str, kind: ControllerKind, seconds: f64) -> PathBuf {
         false,
     );
     report.write(&out.join("report.json")).unwrap();
+    // Drawn once directly, so a missing font fails here with what to install.
+    plots::write_run_plots(&out, &report, &outcome.rows).unwrap_or_else(|e| panic!("{e}"));
     let written = report_md::write_run_outputs(&out, &config, &report, &outcome.rows);
     assert_eq!(
         written
