@@ -261,8 +261,16 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
 
     // What it shows at the end are the run's own last figures, as telemetry.csv has them.
     let lines = telemetry_lines(&out);
-    let last = columns(&lines[0], lines.last().unwrap());
-    let k_last: f64 = last["k"].parse().unwrap();
+    let k_last: f64 = columns(&lines[0], lines.last().unwrap())["k"]
+        .parse()
+        .unwrap();
+    // The controller's last answer (a realtime run's last tick may have gone unanswered).
+    let last = lines[1..]
+        .iter()
+        .rev()
+        .map(|l| columns(&lines[0], l))
+        .find(|c| !c["g_hat"].is_empty())
+        .expect("the controller answered some tick");
     let g_last: f64 = last["g_hat"].parse().unwrap();
     let e_last: f64 = last["e"].parse().unwrap();
     assert_eq!(
