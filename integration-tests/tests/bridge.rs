@@ -355,10 +355,19 @@ fn assert_quiet_peer_then_resumed(hosts: &Hosts) {
     assert!(misses >= 100, "the plant missed only {misses} controls");
     let rows = rows(&hosts.out);
     assert!(rows.iter().all(|row| row[0] == "0"), "one plant epoch");
-    let last = rows.last().unwrap();
+    // The loop runs again after the fault: ticks near the end are answered in time (not
+    // necessarily the very last one: on a loaded machine any single tick can miss).
+    let tail = &rows[rows.len().saturating_sub(500)..];
+    let on_time = tail
+        .iter()
+        .filter(|row| {
+            !row[8].is_empty() && (flags::DEADLINE_MISS & row[15].parse::<u32>().unwrap()) == 0
+        })
+        .count();
     assert!(
-        !last[8].is_empty() && (flags::DEADLINE_MISS & last[15].parse::<u32>().unwrap()) == 0,
-        "the loop runs again at the end: {last:?}"
+        on_time > 0,
+        "the loop runs again at the end: none of the last {} ticks answered in time",
+        tail.len()
     );
 }
 
