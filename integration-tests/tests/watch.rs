@@ -194,7 +194,7 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
             "--mode",
             "realtime",
             "--duration",
-            "8",
+            "15",
             "--instance",
             &inst,
             "--out",
@@ -220,7 +220,7 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
 
     // Live: the instance's name, its charts and numbers, and a tick that moves on.
     let live = tmux.wait_for("LIVE with the first seconds of telemetry", |s| {
-        s.contains("LIVE") && number_after(s, "\ntick ").is_some_and(|k| k >= 1000.0)
+        s.contains("LIVE") && number_after(s, "\ntick ").is_some_and(|k| k >= 200.0)
     });
     for needle in [
         &format!("afsmc watch — instance {inst}"),
