@@ -239,6 +239,29 @@ where
         })
 }
 
+/// Opens (or creates) the service `name` and a subscriber on it: the pair every reader
+/// of telemetry and status needs. Errors of the subscriber are `IpcError::Port`, of the
+/// service the other kinds, as with [`open_pubsub`] and [`subscriber`] called in turn.
+#[allow(clippy::type_complexity)]
+pub fn open_subscriber<T>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    kind: ServiceKind,
+) -> Result<
+    (
+        PubSubService<ipc::Service, T, ()>,
+        Subscriber<ipc::Service, T, ()>,
+    ),
+    IpcError,
+>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let service = open_pubsub::<T>(node, name, kind)?;
+    let subscriber = subscriber(&service, name, kind)?;
+    Ok((service, subscriber))
+}
+
 /// A subscriber on `service` with the service's full buffer.
 pub fn subscriber<T>(
     service: &PubSubService<ipc::Service, T, ()>,

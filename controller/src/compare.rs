@@ -9,6 +9,7 @@ use plotters::style::RGBColor;
 
 use crate::plots::{self, Panel, PlotError, Series, PALETTE};
 use crate::record::PAPER_TABLE_1;
+use crate::report_md::cell;
 
 /// Why runs could not be compared.
 #[derive(Debug, thiserror::Error)]
@@ -257,26 +258,6 @@ pub fn plot_overlay(path: &Path, runs: &[RunData]) -> Result<(), PlotError> {
 
 fn number(v: &serde_json::Value) -> Option<f64> {
     v.as_f64()
-}
-
-/// Four significant digits: plain between 0.01 and 10⁴ (1.162, 1372), else
-/// scientific (7.0886e-5), so small errors and large variations both read at a glance.
-fn cell(v: Option<f64>) -> String {
-    v.map_or_else(
-        || "—".to_string(),
-        |v| {
-            if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
-                let decimals = if v == 0.0 {
-                    0
-                } else {
-                    (3.0 - v.abs().log10().floor()).max(0.0) as usize
-                };
-                format!("{v:.decimals$}")
-            } else {
-                format!("{v:.4e}")
-            }
-        },
-    )
 }
 
 /// The runs' metrics side by side, then the ITSE of each against the paper's Table 1.

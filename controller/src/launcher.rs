@@ -571,37 +571,23 @@ pub fn run_two_process(
     // The launcher's telemetry subscribers exist before the plant starts, so the plant's
     // start-up handshake finds them.
     let node = iox::create_node(&format!("launcher-{instance}"))?;
-    let plant_service =
-        iox::open_pubsub::<PlantTelemetry>(&node, &names.plant_telemetry, ServiceKind::Telemetry)?;
-    let plant_rx = iox::subscriber(
-        &plant_service,
+    let (plant_service, plant_rx) = iox::open_subscriber::<PlantTelemetry>(
+        &node,
         &names.plant_telemetry,
         ServiceKind::Telemetry,
     )?;
-    let controller_service = iox::open_pubsub::<ControllerTelemetry>(
+    let (controller_service, controller_rx) = iox::open_subscriber::<ControllerTelemetry>(
         &node,
         &names.controller_telemetry,
         ServiceKind::Telemetry,
     )?;
-    let controller_rx = iox::subscriber(
-        &controller_service,
-        &names.controller_telemetry,
-        ServiceKind::Telemetry,
-    )?;
-    let controller_status_service =
-        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)?;
-    let controller_status_rx = iox::subscriber(
-        &controller_status_service,
+    let (controller_status_service, controller_status_rx) = iox::open_subscriber::<ControllerStatus>(
+        &node,
         &names.controller_status,
         ServiceKind::Sample,
     )?;
-    let plant_status_service =
-        iox::open_pubsub::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
-    let plant_status_rx = iox::subscriber(
-        &plant_status_service,
-        &names.plant_status,
-        ServiceKind::Sample,
-    )?;
+    let (plant_status_service, plant_status_rx) =
+        iox::open_subscriber::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
 
     let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
         let (program, log) = match (name, &plant_program) {

@@ -13,7 +13,7 @@ use crate::recording;
 
 /// Four significant digits: plain between 0.01 and 10⁴ (1.162, 1372), else
 /// scientific (7.0886e-5), so small errors and large variations both read at a glance.
-fn cell(v: Option<f64>) -> String {
+pub(crate) fn cell(v: Option<f64>) -> String {
     v.map_or_else(
         || "—".to_string(),
         |v| {

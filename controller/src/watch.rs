@@ -607,39 +607,27 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
         },
         other => WatchError::Ipc(other),
     };
-    let plant_service =
-        iox::open_pubsub::<PlantTelemetry>(&node, &names.plant_telemetry, ServiceKind::Telemetry)?;
-    let plant_rx = iox::subscriber(
-        &plant_service,
+    // A subscriber the instance refuses (another watcher attached) is `Busy`.
+    let (_plant_service, plant_rx) = iox::open_subscriber::<PlantTelemetry>(
+        &node,
         &names.plant_telemetry,
         ServiceKind::Telemetry,
     )
     .map_err(busy)?;
-    let controller_service = iox::open_pubsub::<ControllerTelemetry>(
+    let (_controller_service, controller_rx) = iox::open_subscriber::<ControllerTelemetry>(
         &node,
-        &names.controller_telemetry,
-        ServiceKind::Telemetry,
-    )?;
-    let controller_rx = iox::subscriber(
-        &controller_service,
         &names.controller_telemetry,
         ServiceKind::Telemetry,
     )
     .map_err(busy)?;
-    let plant_status_service =
-        iox::open_pubsub::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
-    let plant_status_rx = iox::subscriber(
-        &plant_status_service,
-        &names.plant_status,
-        ServiceKind::Sample,
-    )?;
-    let controller_status_service =
-        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)?;
-    let controller_status_rx = iox::subscriber(
-        &controller_status_service,
-        &names.controller_status,
-        ServiceKind::Sample,
-    )?;
+    let (_plant_status_service, plant_status_rx) =
+        iox::open_subscriber::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
+    let (_controller_status_service, controller_status_rx) =
+        iox::open_subscriber::<ControllerStatus>(
+            &node,
+            &names.controller_status,
+            ServiceKind::Sample,
+        )?;
 
     let mut state = WatchState::new(instance, options.window_s);
     let frame_time = Duration::from_secs_f64(1.0 / options.refresh_hz.clamp(0.5, 30.0));
