@@ -17,12 +17,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use afsmc_common::config::Mode;
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::wire::{
     ControlInput, ControllerStatus, ControllerTelemetry, PlantState, PlantStatus, PlantTelemetry,
 };
-use afsmc_common::Config;
+use afsmc_config::Config;
+use afsmc_config::Mode;
 use iceoryx2::prelude::*;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::qos::{CongestionControl, Priority};

@@ -11,7 +11,7 @@
 //! use std::sync::{atomic::AtomicBool, Arc};
 //! use afsmc_bridge::{run, Side};
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! let config = afsmc_common::Config::default();
+//! let config = afsmc_config::Config::default();
 //! run("rig1", &config, Side::Plant, Arc::new(AtomicBool::new(false)))?;
 //! # Ok(()) }
 //! ```

@@ -1,7 +1,7 @@
 //! The Zenoh side: its configuration from the `[bridge]` table, and the key expressions
 //! an instance's samples and presence travel under.
 
-use afsmc_common::config::BridgeConfig;
+use afsmc_config::BridgeConfig;
 
 use crate::BridgeError;
 

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use afsmc_bridge::Side;
 use afsmc_common::wire::check_instance_name;
-use afsmc_common::{Config, ConfigFile};
+use afsmc_config::{Config, ConfigFile};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -89,21 +89,6 @@ enum Command {
     },
 }
 
-fn init_logging(level: Option<&str>) {
-    use tracing_subscriber::EnvFilter;
-    // Zenoh's own info lines are for Zenoh's developers.
-    let quiet = "zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn,zenoh_config=warn";
-    let filter = level
-        .and_then(|l| EnvFilter::try_new(format!("{l},{quiet}")).ok())
-        .or_else(|| EnvFilter::try_from_default_env().ok())
-        .unwrap_or_else(|| EnvFilter::new(format!("info,{quiet}")));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
-}
-
 fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -123,7 +108,12 @@ fn load(config: &std::path::Path, instance: &str) -> anyhow::Result<Config> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    init_logging(cli.log_level.as_deref());
+    // Zenoh's own info lines are for Zenoh's developers.
+    let quiet = "zenoh=warn,zenoh_transport=warn,zenoh_link_tcp=warn,zenoh_config=warn";
+    if let Err(e) = afsmc_common::logging::init_with(cli.log_level.as_deref(), quiet) {
+        eprintln!("afsmc-bridge: {e}");
+        return ExitCode::from(2);
+    }
     let stop = match stop_flag() {
         Ok(s) => s,
         Err(e) => {

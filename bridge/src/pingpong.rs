@@ -9,8 +9,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use afsmc_common::config::{BridgeConfig, ZenohMode};
 use afsmc_common::iox;
+use afsmc_config::{BridgeConfig, ZenohMode};
 use hdrhistogram::Histogram;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait as _;

@@ -15,7 +15,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use afsmc_common::iox::{self, IpcError, ServiceKind, SAMPLE_BUFFER, TELEMETRY_BUFFER};
+use afsmc_common::iox::{self, IpcError, ServiceKind};
 
 /// The service variant the bridge uses.
 pub type Ts = ipc_threadsafe::Service;
@@ -26,45 +26,10 @@ pub type Sub<T> = Subscriber<Ts, T, ()>;
 pub type Notify = Notifier<Ts>;
 pub type Listen = Listener<Ts>;
 
-/// Publishers and subscribers a service of `kind` allows (docs/wire.md §2).
-fn max_ports(kind: ServiceKind) -> usize {
-    match kind {
-        ServiceKind::Sample => 4,
-        ServiceKind::Telemetry => 2,
-    }
-}
-
-fn depth(kind: ServiceKind) -> usize {
-    match kind {
-        ServiceKind::Sample => SAMPLE_BUFFER,
-        ServiceKind::Telemetry => TELEMETRY_BUFFER,
-    }
-}
-
-fn service_name(name: &str) -> Result<ServiceName, IpcError> {
-    ServiceName::new(name).map_err(|e| IpcError::Service {
-        service: name.into(),
-        detail: format!("{e:?}"),
-    })
-}
-
-/// A node of the thread-safe variant, with afsmc's iceoryx2 configuration.
+/// A node of the thread-safe variant, with afsmc's iceoryx2 configuration (and the same
+/// hint as every other process when the root folder belongs to another user).
 pub fn node(name: &str) -> Result<Node<Ts>, IpcError> {
-    set_log_level_from_env_or(LogLevel::Warn);
-    let cfg = iox::iceoryx_config()?;
-    let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
-        name: name.into(),
-        detail: format!("{e:?}"),
-    })?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .config(&cfg)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ts>()
-        .map_err(|e| IpcError::Node {
-            name: name.into(),
-            detail: format!("{e:?}"),
-        })
+    iox::create_node_of::<Ts>(name)
 }
 
 /// Opens (or creates) a publish-subscribe service with the options of its kind.
@@ -72,73 +37,7 @@ pub fn open_pubsub<T>(node: &Node<Ts>, name: &str, kind: ServiceKind) -> Result<
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<T>()
-        .history_size(0)
-        .subscriber_max_buffer_size(depth(kind))
-        .max_publishers(max_ports(kind))
-        .max_subscribers(max_ports(kind))
-        .enable_safe_overflow(kind == ServiceKind::Sample)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+    iox::open_pubsub_on::<Ts, T>(node, name, kind)
 }
 
-/// Opens (or creates) an event service.
-pub fn open_event(node: &Node<Ts>, name: &str) -> Result<Event, IpcError> {
-    node.service_builder(&service_name(name)?)
-        .event()
-        .max_notifiers(4)
-        .max_listeners(4)
-        .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
-}
-
-fn port_error(port: &'static str, name: &str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Port {
-        port,
-        service: name.into(),
-        detail: format!("{e:?}"),
-    }
-}
-
-pub fn publisher<T>(service: &PubSub<T>, name: &str) -> Result<Pub<T>, IpcError>
-where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
-{
-    service
-        .publisher_builder()
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
-        .create()
-        .map_err(|e| port_error("publisher", name, e))
-}
-
-pub fn subscriber<T>(service: &PubSub<T>, name: &str, kind: ServiceKind) -> Result<Sub<T>, IpcError>
-where
-    T: std::fmt::Debug + ZeroCopySend + 'static,
-{
-    service
-        .subscriber_builder()
-        .buffer_size(depth(kind))
-        .create()
-        .map_err(|e| port_error("subscriber", name, e))
-}
-
-pub fn notifier(service: &Event, name: &str) -> Result<Notify, IpcError> {
-    service
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_error("notifier", name, e))
-}
-
-pub fn listener(service: &Event, name: &str) -> Result<Listen, IpcError> {
-    service
-        .listener_builder()
-        .create()
-        .map_err(|e| port_error("listener", name, e))
-}
+pub use iox::{listener, notifier, open_event, publisher, subscriber};

@@ -30,15 +30,29 @@ pub const SAMPLE_BUFFER: usize = 16;
 /// Depth of the telemetry buffers: over a second at the highest lockstep rate measured.
 pub const TELEMETRY_BUFFER: usize = 131_072;
 
-/// Why an IPC operation failed.
+/// iceoryx2's own error, kept as the cause of an [`IpcError`].
+pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Why an IPC operation failed. Each variant keeps iceoryx2's typed error as its source,
+/// so `{:#}` prints what failed and why.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
     /// iceoryx2's configuration could not be made (a path or prefix it refuses).
-    #[error("cannot configure iceoryx2: {0}")]
-    Config(String),
+    #[error("cannot configure iceoryx2 ({what})")]
+    Config {
+        what: &'static str,
+        #[source]
+        source: Cause,
+    },
     /// The node could not be created.
-    #[error("cannot create the iceoryx2 node {name:?}: {detail}")]
-    Node { name: String, detail: String },
+    #[error("cannot create the iceoryx2 node {name:?}{hint}")]
+    Node {
+        name: String,
+        /// Why it may have failed, in words ("" when nothing is known beyond the source).
+        hint: String,
+        #[source]
+        source: Cause,
+    },
     /// A service exists with a message layout this build does not have.
     #[error(
         "layout mismatch on service {service:?}: this process speaks {ours} ({our_size} bytes), \
@@ -51,51 +65,103 @@ pub enum IpcError {
         theirs: String,
     },
     /// A service could not be opened or created.
-    #[error("cannot open service {service:?}: {detail}")]
-    Service { service: String, detail: String },
+    #[error("cannot open service {service:?}")]
+    Service {
+        service: String,
+        #[source]
+        source: Cause,
+    },
     /// A port could not be created.
-    #[error("cannot create a {port} on {service:?}: {detail}")]
+    #[error("cannot create a {port} on {service:?}")]
     Port {
         port: &'static str,
         service: String,
-        detail: String,
+        #[source]
+        source: Cause,
     },
     /// Sending or receiving failed.
-    #[error("{operation} on {service:?} failed: {detail}")]
+    #[error("{operation} on {service:?} failed")]
     Transfer {
         operation: &'static str,
         service: String,
-        detail: String,
+        #[source]
+        source: Cause,
     },
+}
+
+impl IpcError {
+    /// A failed send, receive or notify on `service`.
+    pub fn transfer(
+        operation: &'static str,
+        service: &str,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        IpcError::Transfer {
+            operation,
+            service: service.into(),
+            source: Box::new(source),
+        }
+    }
+
+    fn port(
+        port: &'static str,
+        service: &str,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        IpcError::Port {
+            port,
+            service: service.into(),
+            source: Box::new(source),
+        }
+    }
+
+    fn service(service: &str, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        IpcError::Service {
+            service: service.into(),
+            source: Box::new(source),
+        }
+    }
 }
 
 /// The iceoryx2 configuration every afsmc process uses (never a file in the working folder).
 pub fn iceoryx_config() -> Result<Config, IpcError> {
     let mut cfg = Config::default();
-    cfg.global.prefix =
-        FileName::try_from(SHM_PREFIX).map_err(|e| IpcError::Config(format!("{e:?}")))?;
+    cfg.global.prefix = FileName::try_from(SHM_PREFIX).map_err(|e| IpcError::Config {
+        what: "the shared-memory prefix",
+        source: Box::new(e),
+    })?;
     cfg.global
-        .set_root_path(&Path::try_from(ROOT_PATH).map_err(|e| IpcError::Config(format!("{e:?}")))?);
+        .set_root_path(&Path::try_from(ROOT_PATH).map_err(|e| IpcError::Config {
+            what: "the root folder",
+            source: Box::new(e),
+        })?);
     Ok(cfg)
 }
 
 /// An iceoryx2 node named `name`; iceoryx2 installs no signal handler (each process
 /// handles SIGINT and SIGTERM itself).
 pub fn create_node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    create_node_of::<ipc::Service>(name)
+}
+
+/// [`create_node`] for any iceoryx2 service variant (the bridge uses the thread-safe one).
+pub fn create_node_of<S: Service>(name: &str) -> Result<Node<S>, IpcError> {
     set_log_level_from_env_or(LogLevel::Warn);
     let cfg = iceoryx_config()?;
     let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
         name: name.into(),
-        detail: format!("{e:?}"),
+        hint: String::new(),
+        source: Box::new(e),
     })?;
     NodeBuilder::new()
         .name(&node_name)
         .config(&cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<S>()
         .map_err(|e| IpcError::Node {
             name: name.into(),
-            detail: format!("{e:?}{}", access_hint()),
+            hint: access_hint(),
+            source: Box::new(e),
         })
 }
 
@@ -112,17 +178,14 @@ fn access_hint() -> String {
         return String::new();
     }
     format!(
-        " ({ROOT_PATH} belongs to user id {}, this process runs as {me}: an instance can only be \
-         joined by processes of the user that owns it)",
+        ": {ROOT_PATH} belongs to user id {}, this process runs as {me}: an instance can only be \
+         joined by processes of the user that owns it",
         meta.uid()
     )
 }
 
 fn service_name(name: &str) -> Result<ServiceName, IpcError> {
-    ServiceName::new(name).map_err(|e| IpcError::Service {
-        service: name.into(),
-        detail: format!("{e:?}"),
-    })
+    ServiceName::new(name).map_err(|e| IpcError::service(name, e))
 }
 
 /// The payload type name of an existing publish-subscribe service, if one is found.
@@ -166,6 +229,18 @@ pub fn open_pubsub<T>(
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
+    open_pubsub_on::<ipc::Service, T>(node, name, kind)
+}
+
+/// [`open_pubsub`] for any iceoryx2 service variant.
+pub fn open_pubsub_on<S: Service, T>(
+    node: &Node<S>,
+    name: &str,
+    kind: ServiceKind,
+) -> Result<PubSubService<S, T, ()>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
     let builder = node
         .service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
@@ -197,34 +272,25 @@ where
                 theirs: existing_type_name(name).unwrap_or_else(|| "another layout".into()),
             }
         }
-        other => IpcError::Service {
-            service: name.into(),
-            detail: format!("{other:?}"),
-        },
+        other => IpcError::service(name, other),
     })
 }
 
 /// Opens (or creates) an event service.
-pub fn open_event(
-    node: &Node<ipc::Service>,
-    name: &str,
-) -> Result<EventService<ipc::Service>, IpcError> {
+pub fn open_event<S: Service>(node: &Node<S>, name: &str) -> Result<EventService<S>, IpcError> {
     node.service_builder(&service_name(name)?)
         .event()
         .max_notifiers(4)
         .max_listeners(4)
         .open_or_create()
-        .map_err(|e| IpcError::Service {
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+        .map_err(|e| IpcError::service(name, e))
 }
 
 /// A publisher on `service`. `wait_when_full`: telemetry in lockstep, where no row may be lost.
-pub fn publisher<T>(
-    service: &PubSubService<ipc::Service, T, ()>,
+pub fn publisher<S: Service, T>(
+    service: &PubSubService<S, T, ()>,
     name: &str,
-) -> Result<Publisher<ipc::Service, T, ()>, IpcError>
+) -> Result<Publisher<S, T, ()>, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
@@ -232,11 +298,7 @@ where
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::DiscardData)
         .create()
-        .map_err(|e| IpcError::Port {
-            port: "publisher",
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+        .map_err(|e| IpcError::port("publisher", name, e))
 }
 
 /// Opens (or creates) the service `name` and a subscriber on it: the pair every reader
@@ -262,12 +324,75 @@ where
     Ok((service, subscriber))
 }
 
-/// A subscriber on `service` with the service's full buffer.
-pub fn subscriber<T>(
-    service: &PubSubService<ipc::Service, T, ()>,
+/// Opens (or creates) the service `name` and a publisher on it.
+#[allow(clippy::type_complexity)]
+pub fn open_publisher<T>(
+    node: &Node<ipc::Service>,
     name: &str,
     kind: ServiceKind,
-) -> Result<Subscriber<ipc::Service, T, ()>, IpcError>
+) -> Result<
+    (
+        PubSubService<ipc::Service, T, ()>,
+        Publisher<ipc::Service, T, ()>,
+    ),
+    IpcError,
+>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let service = open_pubsub::<T>(node, name, kind)?;
+    let publisher = publisher(&service, name)?;
+    Ok((service, publisher))
+}
+
+/// Opens (or creates) the event service `name` and a notifier on it.
+pub fn open_notifier(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<(EventService<ipc::Service>, Notifier<ipc::Service>), IpcError> {
+    let service = open_event(node, name)?;
+    let notifier = notifier(&service, name)?;
+    Ok((service, notifier))
+}
+
+/// Opens (or creates) the event service `name` and a listener on it.
+pub fn open_listener(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<(EventService<ipc::Service>, Listener<ipc::Service>), IpcError> {
+    let service = open_event(node, name)?;
+    let listener = listener(&service, name)?;
+    Ok((service, listener))
+}
+
+/// Wakes the listeners of an event service.
+pub fn notify<S: Service>(notifier: &Notifier<S>, name: &str) -> Result<(), IpcError> {
+    notifier
+        .notify()
+        .map(|_| ())
+        .map_err(|e| IpcError::transfer("notify", name, e))
+}
+
+/// Takes the next sample a subscriber holds, copied out.
+pub fn receive<S: Service, T>(
+    subscriber: &Subscriber<S, T, ()>,
+    name: &str,
+) -> Result<Option<T>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
+{
+    subscriber
+        .receive()
+        .map(|sample| sample.map(|s| *s))
+        .map_err(|e| IpcError::transfer("receive", name, e))
+}
+
+/// A subscriber on `service` with the service's full buffer.
+pub fn subscriber<S: Service, T>(
+    service: &PubSubService<S, T, ()>,
+    name: &str,
+    kind: ServiceKind,
+) -> Result<Subscriber<S, T, ()>, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + 'static,
 {
@@ -279,57 +404,43 @@ where
         .subscriber_builder()
         .buffer_size(depth)
         .create()
-        .map_err(|e| IpcError::Port {
-            port: "subscriber",
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+        .map_err(|e| IpcError::port("subscriber", name, e))
 }
 
 /// A notifier on `service`.
-pub fn notifier(
-    service: &EventService<ipc::Service>,
+pub fn notifier<S: Service>(
+    service: &EventService<S>,
     name: &str,
-) -> Result<Notifier<ipc::Service>, IpcError> {
+) -> Result<Notifier<S>, IpcError> {
     service
         .notifier_builder()
         .create()
-        .map_err(|e| IpcError::Port {
-            port: "notifier",
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+        .map_err(|e| IpcError::port("notifier", name, e))
 }
 
 /// A listener on `service`.
-pub fn listener(
-    service: &EventService<ipc::Service>,
+pub fn listener<S: Service>(
+    service: &EventService<S>,
     name: &str,
-) -> Result<Listener<ipc::Service>, IpcError> {
+) -> Result<Listener<S>, IpcError> {
     service
         .listener_builder()
         .create()
-        .map_err(|e| IpcError::Port {
-            port: "listener",
-            service: name.into(),
-            detail: format!("{e:?}"),
-        })
+        .map_err(|e| IpcError::port("listener", name, e))
 }
 
 /// Sends `value`; returns how many subscribers took it (0 when every buffer was full).
-pub fn send<T>(
-    publisher: &Publisher<ipc::Service, T, ()>,
+pub fn send<S: Service, T>(
+    publisher: &Publisher<S, T, ()>,
     value: T,
     name: &str,
 ) -> Result<usize, IpcError>
 where
     T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
 {
-    publisher.send_copy(value).map_err(|e| IpcError::Transfer {
-        operation: "send",
-        service: name.into(),
-        detail: format!("{e:?}"),
-    })
+    publisher
+        .send_copy(value)
+        .map_err(|e| IpcError::transfer("send", name, e))
 }
 
 /// CLOCK_MONOTONIC in nanoseconds.

@@ -1,43 +1,41 @@
 //! # afsmc-common — the contract between the afsmc processes
 //!
-//! Everything the controller, the plant and the tools must agree on, and nothing else:
+//! What the controller, the plant and the tools must agree on, and nothing else:
 //!
-//! - [`fuzzy`]: membership functions, rule bases as data, the normalised basis vectors
-//!   ξ(x) and φ(s) of the paper (eqs. 3–6, 32–39);
-//! - [`pendulum`]: the inverted pendulum of eqs. 29–31, RK4 over one tick, disturbance
-//!   and sensor-noise profiles, the actuation delay and fallback;
-//! - [`config`]: the typed configuration, its built-in profiles and its validation;
+//! - [`wire`]: the messages (`#[repr(C)]`, versioned type names) and service names;
+//! - [`iox`]: the iceoryx2 options every process opens them with, the monotonic clock and
+//!   waiting with a nanosecond timeout;
+//! - [`plant_port`] and [`control_port`]: the two ends of an instance's services, for
+//!   `plant-sim` (or a HIL bridge) and for the controller daemon;
+//! - [`services`]: every service of an instance opened in one place, and the observer's
+//!   subscribers (launcher, `afsmc watch`);
 //! - [`flags`]: the status bits of messages and telemetry;
-//! - [`metrics`]: SPEC.md's tracking and chattering metrics;
-//! - [`wire`] and [`iox`]: the messages, service names and options every process uses;
-//! - [`plant_port`]: the plant side of the protocol, for `plant-sim` and HIL bridges;
-//! - [`reference`] and [`time`]: the reference trajectory and the tick grid.
+//! - [`limits`]: what a valid state sample is, and when the pendulum has fallen;
+//! - [`fuzzy`]: membership functions, rule bases as data, the normalised bases ξ(x) and
+//!   φ(s) of the paper (eqs. 3–6, 32–39);
+//! - [`time`]: the tick grid and durations as people write them;
+//! - [`realtime`]: CPU affinity, SCHED_FIFO and mlockall for a process;
+//! - [`logging`]: the one way every binary logs.
 //!
 //! ```
-//! use afsmc_common::{Config, PendulumPlant};
-//! let config = Config::layered(Some("paper"), None).unwrap();
-//! config.validate().unwrap();
-//! let mut plant = PendulumPlant::new(&config.plant, config.timing.period_ns, config.run.seed);
-//! let sample = plant.sample();
-//! assert_eq!(sample.k, 0);
-//! plant.advance(0.0);
-//! assert_eq!(plant.tick(), 1);
+//! use afsmc_common::fuzzy::{paper_state_basis, Basis, FuzzyBasis, Normalisation};
+//! let xi = FuzzyBasis::compile(&paper_state_basis(), 2).unwrap();
+//! let mut out = Basis::zeros();
+//! xi.evaluate(&[0.0, 0.0], Normalisation::Exact, &mut out);
+//! assert!((out.sum() - 1.0).abs() < 1e-12);
 //! ```
 
-pub mod config;
+pub mod control_port;
 pub mod flags;
 pub mod fuzzy;
 pub mod iox;
-pub mod metrics;
-pub mod pendulum;
+pub mod limits;
+pub mod logging;
 pub mod plant_port;
 pub mod realtime;
-pub mod reference;
+pub mod services;
 pub mod time;
 pub mod wire;
 
-pub use config::{Config, ConfigError, ConfigFile, ControllerKind, Mode, Scenario};
 pub use fuzzy::{Basis, FuzzyBasis, Normalisation, MAX_RULES};
-pub use metrics::{TrackingMetrics, TrackingSamples};
-pub use pendulum::{Actuation, Applied, PendulumParams, PendulumPlant, PlantSample};
-pub use reference::{Reference, ReferencePoint};
+pub use limits::StateLimits;

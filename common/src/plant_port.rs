@@ -12,18 +12,20 @@
 //! use afsmc_common::plant_port::{PlantPort, Take};
 //! use afsmc_common::time::{tick_count, tick_time_s};
 //! use afsmc_common::wire::{PlantStatus, PlantTelemetry, WIRE_VERSION};
-//! use afsmc_common::{flags, iox, Actuation, Config};
+//! use afsmc_common::{flags, iox};
 //! # fn read_sensors() -> (f64, f64) { (0.05, 0.0) }
 //! # fn write_actuator(_u: f64) {}
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! // A bridge reads the run's config.toml: Config::layered(None, Some(&ConfigFile::read(..)?)).
-//! let config = Config::default();
-//! let (instance, period_ns, epoch) = ("demo", config.timing.period_ns, 42);
+//! // A bridge reads these from the run's config.toml (timing.period-ns,
+//! // timing.control-deadline-ns, timing.startup-timeout-ms, run.duration-s).
+//! let (period_ns, control_deadline_ns, startup_timeout_ms, duration_s) =
+//!     (1_000_000, 800_000, 10_000, 20.0);
+//! let (instance, epoch) = ("demo", 42);
 //! let stop = AtomicBool::new(false); // raised by SIGINT / SIGTERM (e.g. signal-hook)
 //! let mut port = PlantPort::open(instance, period_ns, epoch)?;
-//! port.wait_for_peers(Duration::from_millis(config.timing.startup_timeout_ms), &stop)?;
-//! let mut actuation = Actuation::new(config.timing.delay_ticks, config.timing.fallback);
-//! let ticks = tick_count(config.run.duration_s, period_ns);
+//! port.wait_for_peers(Duration::from_millis(startup_timeout_ms), &stop)?;
+//! let mut last_u = 0.0; // the fallback: hold the last u applied
+//! let ticks = tick_count(duration_s, period_ns);
 //! let mut misses = 0;
 //! let start = iox::monotonic_ns() + 2 * period_ns;
 //! for k in 0..=ticks {
@@ -33,16 +35,18 @@
 //!     let (x1, x2) = read_sensors();
 //!     let t_s = tick_time_s(k, period_ns);
 //!     let published = port.publish_state(k, t_s, x1, x2, 0)?;
-//!     let control_deadline = published + config.timing.control_deadline_ns;
+//!     let control_deadline = published + control_deadline_ns;
 //!     let (answer, round_trip_ns) = match port.take_control(k, control_deadline, &stop)? {
 //!         Take::Control { input, received_ns } => {
 //!             (Some(input.u), received_ns.saturating_sub(input.state_publish_ns))
 //!         }
 //!         Take::Missed | Take::Interrupted => (None, 0),
 //!     };
-//!     let applied = actuation.apply(k, answer); // the fallback when it missed
-//!     write_actuator(applied.u);
-//!     misses += u64::from(applied.missed);
+//!     let missed = !answer.is_some_and(f64::is_finite);
+//!     let u = if missed { last_u } else { answer.unwrap_or(last_u) };
+//!     last_u = u;
+//!     write_actuator(u);
+//!     misses += u64::from(missed);
 //!     let row = PlantTelemetry {
 //!         epoch,
 //!         seq: k,
@@ -53,11 +57,11 @@
 //!         f: f64::NAN,
 //!         g: f64::NAN,
 //!         d: f64::NAN,
-//!         u_applied: applied.u,
+//!         u_applied: u,
 //!         u_received: answer.unwrap_or(f64::NAN),
 //!         round_trip_ns,
 //!         lateness_ns,
-//!         flags: if applied.missed { flags::DEADLINE_MISS } else { 0 },
+//!         flags: if missed { flags::DEADLINE_MISS } else { 0 },
 //!         wire_version: WIRE_VERSION,
 //!     };
 //!     port.publish_telemetry(row, false, Duration::ZERO, &stop)?;
@@ -92,11 +96,11 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::event::PortFactory as EventService;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
 
 use crate::flags;
 use crate::iox::{self, IpcError, ServiceKind};
+use crate::services::InstanceServices;
 use crate::wire::{
     ControlInput, PlantState, PlantStatus, PlantTelemetry, ServiceNames, WIRE_VERSION,
 };
@@ -181,14 +185,10 @@ pub struct PlantPort {
     names: ServiceNames,
     epoch: u64,
     period_ns: u64,
-    state_service: PubSubService<ipc::Service, PlantState, ()>,
     state: Publisher<ipc::Service, PlantState, ()>,
-    state_event_service: EventService<ipc::Service>,
     state_notifier: Notifier<ipc::Service>,
-    control_service: PubSubService<ipc::Service, ControlInput, ()>,
     control: Subscriber<ipc::Service, ControlInput, ()>,
     control_listener: Listener<ipc::Service>,
-    telemetry_service: PubSubService<ipc::Service, PlantTelemetry, ()>,
     telemetry: Publisher<ipc::Service, PlantTelemetry, ()>,
     status: Publisher<ipc::Service, PlantStatus, ()>,
     /// The last seq whose control was taken.
@@ -198,51 +198,34 @@ pub struct PlantPort {
     early: Option<(ControlInput, u64)>,
     pub counters: ControlCounters,
     // Declared last: dropped after every port.
-    _node: Node<ipc::Service>,
+    services: InstanceServices,
 }
 
 impl PlantPort {
     /// Opens (or creates) the services of `instance` as the plant of epoch `epoch`.
     pub fn open(instance: &str, period_ns: u64, epoch: u64) -> Result<Self, IpcError> {
-        let names = ServiceNames::new(instance);
-        let node = iox::create_node(&format!("plant-{instance}"))?;
-        let state_service =
-            iox::open_pubsub::<PlantState>(&node, &names.state, ServiceKind::Sample)?;
-        let state = iox::publisher(&state_service, &names.state)?;
-        let state_event_service = iox::open_event(&node, &names.state_event)?;
-        let state_notifier = iox::notifier(&state_event_service, &names.state_event)?;
-        let control_service =
-            iox::open_pubsub::<ControlInput>(&node, &names.control, ServiceKind::Sample)?;
-        let control = iox::subscriber(&control_service, &names.control, ServiceKind::Sample)?;
-        let control_event_service = iox::open_event(&node, &names.control_event)?;
-        let control_listener = iox::listener(&control_event_service, &names.control_event)?;
-        let telemetry_service = iox::open_pubsub::<PlantTelemetry>(
-            &node,
-            &names.plant_telemetry,
-            ServiceKind::Telemetry,
-        )?;
-        let telemetry = iox::publisher(&telemetry_service, &names.plant_telemetry)?;
-        let status_service =
-            iox::open_pubsub::<PlantStatus>(&node, &names.plant_status, ServiceKind::Sample)?;
-        let status = iox::publisher(&status_service, &names.plant_status)?;
+        let services = InstanceServices::open(&format!("plant-{instance}"), instance)?;
+        let n = services.names.clone();
+        let state = iox::publisher(&services.state, &n.state)?;
+        let state_notifier = iox::notifier(&services.state_event, &n.state_event)?;
+        let control = iox::subscriber(&services.control, &n.control, ServiceKind::Sample)?;
+        let control_listener = iox::listener(&services.control_event, &n.control_event)?;
+        let telemetry = iox::publisher(&services.plant_telemetry, &n.plant_telemetry)?;
+        let status = iox::publisher(&services.plant_status, &n.plant_status)?;
         Ok(Self {
-            names,
+            names: n,
             epoch,
             period_ns,
-            state_service,
             state,
-            state_event_service,
             state_notifier,
-            control_service,
             control,
             control_listener,
-            telemetry_service,
             telemetry,
             status,
             answered: None,
             early: None,
             counters: ControlCounters::default(),
-            _node: node,
+            services,
         })
     }
 
@@ -254,22 +237,29 @@ impl PlantPort {
     /// Who is connected now.
     pub fn peers(&self) -> Peers {
         Peers {
-            state_subscriber: self.state_service.dynamic_config().number_of_subscribers() > 0,
+            state_subscriber: self.services.state.dynamic_config().number_of_subscribers() > 0,
             state_listener: self
-                .state_event_service
+                .services
+                .state_event
                 .dynamic_config()
                 .number_of_listeners()
                 > 0,
-            control_publisher: self.control_service.dynamic_config().number_of_publishers() > 0,
+            control_publisher: self
+                .services
+                .control
+                .dynamic_config()
+                .number_of_publishers()
+                > 0,
             telemetry_subscriber: self
-                .telemetry_service
+                .services
+                .plant_telemetry
                 .dynamic_config()
                 .number_of_subscribers()
                 > 0,
         }
     }
 
-    /// Waits until the controller and the telemetry subscriber are connected (DESIGN.md's
+    /// Waits until the controller and the telemetry subscriber are connected (the
     /// start-up handshake), polling every millisecond, at most `timeout`.
     pub fn wait_for_peers(&self, timeout: Duration, stop: &AtomicBool) -> Result<(), StartupError> {
         let start = iox::monotonic_ns();
@@ -314,13 +304,7 @@ impl PlantPort {
             wire_version: WIRE_VERSION,
         };
         iox::send(&self.state, state, &self.names.state)?;
-        self.state_notifier
-            .notify()
-            .map_err(|e| IpcError::Transfer {
-                operation: "notify",
-                service: self.names.state_event.clone(),
-                detail: format!("{e:?}"),
-            })?;
+        iox::notify(&self.state_notifier, &self.names.state_event)?;
         Ok(publish_ns)
     }
 
@@ -333,12 +317,7 @@ impl PlantPort {
             Some(_) => self.counters.late += 1,
             None => {}
         }
-        while let Some(sample) = self.control.receive().map_err(|e| IpcError::Transfer {
-            operation: "receive",
-            service: self.names.control.clone(),
-            detail: format!("{e:?}"),
-        })? {
-            let input = *sample;
+        while let Some(input) = iox::receive(&self.control, &self.names.control)? {
             let received_ns = iox::monotonic_ns();
             let kept = self.early.map(|(e, _)| e.seq);
             if input.wire_version != WIRE_VERSION {
@@ -416,7 +395,7 @@ impl PlantPort {
     ) -> Result<bool, IpcError> {
         send_telemetry(
             &self.telemetry,
-            &self.telemetry_service,
+            &self.services.plant_telemetry,
             row,
             &self.names.plant_telemetry,
             wait,

@@ -1,6 +1,29 @@
 //! Optional real-time settings of a process: CPU affinity, SCHED_FIFO, mlockall.
 
-use crate::config::RealtimeConfig;
+use serde::{Deserialize, Serialize};
+
+/// The real-time settings of a process (the configuration's `[realtime]` table).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority 1–99; 0 keeps the normal policy.
+    pub fifo_priority: u8,
+    /// Pin both processes to `cpu`.
+    pub pin_cpu: bool,
+    pub cpu: usize,
+    pub mlockall: bool,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            fifo_priority: 0,
+            pin_cpu: true,
+            cpu: 0,
+            mlockall: false,
+        }
+    }
+}
 
 /// Applies what `config` asks for to the calling thread's process. Returns one sentence
 /// per setting that could not be applied (the process runs anyway, and says so once).

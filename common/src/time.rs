@@ -36,6 +36,12 @@ pub fn parse_duration_s(text: &str) -> Result<f64, DurationError> {
     Ok(value * scale)
 }
 
+/// True when tick `k` is a positive multiple of `every` (> 0): how "every n-th tick"
+/// settings (injected faults) pick their ticks.
+pub fn every(every: u64, k: u64) -> bool {
+    every > 0 && k > 0 && k.is_multiple_of(every)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

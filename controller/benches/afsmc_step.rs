@@ -14,10 +14,11 @@
 
 use std::sync::atomic::AtomicBool;
 
-use afsmc_common::config::ControllerKind;
 use afsmc_common::fuzzy::{Basis, FuzzyBasis, Normalisation};
-use afsmc_common::Config;
-use afsmc_controller::{run_inprocess, Afsmc, Controller, Observation, Smc};
+use afsmc_config::Config;
+use afsmc_config::ControllerKind;
+use afsmc_controller::{Afsmc, Controller, Observation, Smc};
+use afsmc_model::{closed_loop, LoopEnd};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 
 /// The observations of a 20 s in-process AFSMC run of `profile` (the controller's view:
@@ -26,18 +27,23 @@ fn trajectory(profile: &str) -> (Config, Vec<Observation>) {
     let mut config = Config::layered(Some(profile), None).expect("built-in profile");
     config.validate().expect("built-in profile validates");
     config.controller.kind = ControllerKind::Afsmc;
-    let outcome = run_inprocess(&config, &AtomicBool::new(false)).expect("builds");
-    assert!(outcome.fallen_at.is_none(), "{profile}: the pendulum fell");
-    let observations = outcome
-        .rows
-        .iter()
-        .map(|r| Observation {
-            k: r.k,
-            t: r.t,
-            x1: r.x1,
-            x2: r.x2,
-        })
-        .collect();
+    let mut control = afsmc_controller::control_tick(&config).expect("builds");
+    let mut plant = config.plant_tick();
+    let mut observations = Vec::new();
+    let end = closed_loop(
+        &mut plant,
+        &mut control,
+        &AtomicBool::new(false),
+        |s, _, _| {
+            observations.push(Observation {
+                k: s.k,
+                t: s.t,
+                x1: s.x[0],
+                x2: s.x[1],
+            })
+        },
+    );
+    assert_eq!(end, LoopEnd::Completed, "{profile}: the pendulum fell");
     (config, observations)
 }
 

@@ -11,16 +11,18 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use afsmc_common::config::{AfterSafeState, FaultsConfig, Mode};
-use afsmc_common::iox::{self, IpcError, ServiceKind};
-use afsmc_common::plant_port::send_telemetry;
+use afsmc_common::control_port::ControlPort;
+use afsmc_common::flags;
+use afsmc_common::iox::{self, IpcError};
+use afsmc_common::time::every;
 use afsmc_common::wire::{
-    ControlInput, ControllerStatus, ControllerTelemetry, PlantState, ServiceNames, WIRE_VERSION,
+    ControlInput, ControllerStatus, ControllerTelemetry, PlantState, WIRE_VERSION,
 };
-use afsmc_common::{flags, Config};
+use afsmc_config::{AfterSafeState, Config, Mode};
+use afsmc_model::{ControlTick, Controller};
 
 use crate::checkpoint::{self, Checkpointer, Snapshot};
-use crate::law::{AnyController, BuildError, Controller, Observation};
+use crate::law::{AnyController, BuildError};
 
 /// Why the daemon stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -62,28 +64,13 @@ pub fn run(
     config: &Config,
     stop: &AtomicBool,
 ) -> Result<ControllerStatus, DaemonError> {
-    let names = ServiceNames::new(instance);
-    let node = iox::create_node(&format!("controller-{instance}"))?;
-    let state_service = iox::open_pubsub::<PlantState>(&node, &names.state, ServiceKind::Sample)?;
-    let state = iox::subscriber(&state_service, &names.state, ServiceKind::Sample)?;
-    let state_event = iox::open_event(&node, &names.state_event)?;
-    let state_listener = iox::listener(&state_event, &names.state_event)?;
-    let control_service =
-        iox::open_pubsub::<ControlInput>(&node, &names.control, ServiceKind::Sample)?;
-    let control = iox::publisher(&control_service, &names.control)?;
-    let control_event = iox::open_event(&node, &names.control_event)?;
-    let control_notifier = iox::notifier(&control_event, &names.control_event)?;
-    let telemetry_service = iox::open_pubsub::<ControllerTelemetry>(
-        &node,
-        &names.controller_telemetry,
-        ServiceKind::Telemetry,
-    )?;
-    let telemetry = iox::publisher(&telemetry_service, &names.controller_telemetry)?;
-    let status_service =
-        iox::open_pubsub::<ControllerStatus>(&node, &names.controller_status, ServiceKind::Sample)?;
-    let status_publisher = iox::publisher(&status_service, &names.controller_status)?;
+    let port = ControlPort::open(instance)?;
 
-    let mut law = AnyController::from_config(config)?;
+    let mut tick = ControlTick::new(
+        AnyController::from_config(config)?,
+        config.limits,
+        config.timing.period_ns,
+    );
     let mut status = ControllerStatus {
         pid: std::process::id(),
         wire_version: WIRE_VERSION,
@@ -96,7 +83,7 @@ pub fn run(
         let path = PathBuf::from(&c.checkpoint_file);
         if c.resume_from_checkpoint {
             if let (Some(saved), AnyController::Afsmc(a)) =
-                (checkpoint::read(&path, instance)?, &mut law)
+                (checkpoint::read(&path, instance)?, tick.law_mut())
             {
                 a.set_parameters(saved.theta_f, saved.theta_g, saved.theta_h);
                 status.resumed_from_checkpoint = 1;
@@ -119,16 +106,6 @@ pub fn run(
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
     let mut next_status_ns = iox::monotonic_ns();
 
-    let publish_control = |input: ControlInput| -> Result<(), IpcError> {
-        iox::send(&control, input, &names.control)?;
-        control_notifier.notify().map_err(|e| IpcError::Transfer {
-            operation: "notify",
-            service: names.control_event.clone(),
-            detail: format!("{e:?}"),
-        })?;
-        Ok(())
-    };
-
     tracing::info!(
         instance,
         controller = c.kind.name(),
@@ -140,9 +117,9 @@ pub fn run(
         if now >= next_status_ns {
             next_status_ns = now + STATUS_INTERVAL_NS;
             status.in_safe_state = u32::from(safe);
-            iox::send(&status_publisher, status, &names.controller_status)?;
+            port.publish_status(status)?;
             if let (Some(cp), Some((_, seq))) = (&checkpointer, last) {
-                if let Some(snap) = snapshot(&law, seq) {
+                if let Some(snap) = snapshot(tick.law(), seq) {
                     cp.offer(&snap);
                 }
             }
@@ -153,22 +130,17 @@ pub fn run(
         } else {
             watchdog
         };
-        let wake = iox::wait_for_event(&state_listener, timeout);
+        let wake = port.wait_for_state(timeout);
         let wake_ns = iox::monotonic_ns();
-        iox::drain(&state_listener);
 
         let mut count = 0;
-        while let Some(sample) = state.receive().map_err(|e| IpcError::Transfer {
-            operation: "receive",
-            service: names.state.clone(),
-            detail: format!("{e:?}"),
-        })? {
+        while let Some(sample) = port.receive_state()? {
             if count == batch.len() {
                 status.skipped_stale += 1;
                 batch.copy_within(1.., 0);
                 count -= 1;
             }
-            batch[count] = Some((*sample, wake_ns));
+            batch[count] = Some((sample, wake_ns));
             count += 1;
         }
 
@@ -185,7 +157,7 @@ pub fn run(
                     );
                 }
                 let (epoch, seq) = last.unwrap_or((0, 0));
-                publish_control(ControlInput {
+                port.publish_control(ControlInput {
                     epoch,
                     seq,
                     state_publish_ns: 0,
@@ -239,8 +211,6 @@ pub fn run(
         }
         last = Some((sample.epoch, sample.seq));
 
-        let valid = sample.wire_version == WIRE_VERSION
-            && config.limits.accepts(sample.x1_rad, sample.x2_rad_s);
         let mut row = ControllerTelemetry {
             epoch: sample.epoch,
             seq: sample.seq,
@@ -259,11 +229,17 @@ pub fn run(
             flags: flags::REJECTED_STATE,
             wire_version: WIRE_VERSION,
         };
-        if valid {
+        // The controller's half of the tick (afsmc_model::tick): validate, then step.
+        let observation = if sample.wire_version == WIRE_VERSION {
+            tick.validate(sample.seq, sample.x1_rad, sample.x2_rad_s)
+        } else {
+            None
+        };
+        if observation.is_some() {
             if safe {
                 safe = false;
                 if c.after_safe_state == AfterSafeState::Reset {
-                    law.reset();
+                    tick.law_mut().reset();
                 }
                 tracing::info!(
                     seq = sample.seq,
@@ -273,20 +249,15 @@ pub fn run(
             if sample.seq == faults.stall_controller_at_tick && faults.stall_controller_ms > 0 {
                 std::thread::sleep(Duration::from_millis(faults.stall_controller_ms));
             }
-            let before = iox::monotonic_ns();
-            // t_k from the integer seq and the period, as the plant computes it.
-            let t = afsmc_common::time::tick_time_s(sample.seq, config.timing.period_ns);
-            let out = law.step(&Observation {
-                k: sample.seq,
-                t,
-                x1: sample.x1_rad,
-                x2: sample.x2_rad_s,
-            });
-            let compute_ns = iox::monotonic_ns() - before;
-            if FaultsConfig::hits(faults.delay_control_every, sample.seq) {
+        }
+        let before = iox::monotonic_ns();
+        let answer = observation.map(|obs| tick.step(&obs));
+        let compute_ns = iox::monotonic_ns() - before;
+        if let Some(out) = answer {
+            if every(faults.delay_control_every, sample.seq) {
                 std::thread::sleep(Duration::from_micros(faults.delay_control_us));
             }
-            publish_control(ControlInput {
+            port.publish_control(ControlInput {
                 epoch: sample.epoch,
                 seq: sample.seq,
                 state_publish_ns: sample.publish_ns,
@@ -304,20 +275,12 @@ pub fn run(
             row.g_hat = out.g_hat;
             row.h_hat = out.h_hat;
             row.compute_ns = compute_ns;
-            row.flags = out.flags;
         } else {
             status.rejected += 1;
         }
+        row.flags = ControlTick::<AnyController>::flags_of(answer.as_ref());
         let recording_from = iox::monotonic_ns();
-        if !send_telemetry(
-            &telemetry,
-            &telemetry_service,
-            row,
-            &names.controller_telemetry,
-            lockstep,
-            telemetry_wait,
-            stop,
-        )? {
+        if !port.publish_telemetry(row, lockstep, telemetry_wait, stop)? {
             status.lost_telemetry += 1;
         }
         let recording_ns = iox::monotonic_ns() - recording_from;
@@ -326,9 +289,9 @@ pub fn run(
     }
     status.final_status = 1;
     status.in_safe_state = u32::from(safe);
-    iox::send(&status_publisher, status, &names.controller_status)?;
+    port.publish_status(status)?;
     if let Some(cp) = checkpointer {
-        cp.finish(last.and_then(|(_, seq)| snapshot(&law, seq)));
+        cp.finish(last.and_then(|(_, seq)| snapshot(tick.law(), seq)));
     }
     Ok(status)
 }

@@ -1,50 +1,11 @@
 //! The control laws as pure, allocation-free step functions: the AFSMC (eqs. 7, 10,
-//! 15–17) and the classical SMC baselines of SPEC.md.
+//! 15–17) and the classical SMC baselines (docs/control-problem.md).
 
-use afsmc_common::config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
 use afsmc_common::flags;
 use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation};
-use afsmc_common::{PendulumParams, Reference};
-
-/// The state a controller sees at one tick.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Observation {
-    /// Tick index (the sample's sequence number).
-    pub k: u64,
-    /// t_k (s).
-    pub t: f64,
-    /// Measured angle (rad) and rate (rad/s).
-    pub x1: f64,
-    pub x2: f64,
-}
-
-/// What a controller computed at one tick.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ControlOutput {
-    /// The control published (after saturation).
-    pub u: f64,
-    pub xd: f64,
-    /// e = xd − x1 on the observed state.
-    pub e: f64,
-    /// s = −(k1·e + ė), eq. (7).
-    pub s: f64,
-    /// f̂, the raw ĝ (before the projection's max) and ĥ; for the SMC, the nominal f and g
-    /// it inverts and its switching term.
-    pub f_hat: f64,
-    pub g_hat: f64,
-    pub h_hat: f64,
-    /// Bits of [`afsmc_common::flags`].
-    pub flags: u32,
-}
-
-/// A control law stepped once per answered sample.
-pub trait Controller {
-    /// Computes u_k from the observation and advances the internal state one period.
-    fn step(&mut self, obs: &Observation) -> ControlOutput;
-
-    /// Forgets what was learned: the adaptive parameters back to their initial values.
-    fn reset(&mut self) {}
-}
+use afsmc_config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
+pub use afsmc_model::{ControlOutput, Controller, Observation};
+use afsmc_model::{ControlTick, PendulumParams, Reference};
 
 /// Surface quantities shared by every law.
 #[derive(Clone, Copy, Debug)]
@@ -304,7 +265,9 @@ impl Controller for Smc {
     }
 }
 
-/// Any of the configured laws, dispatched without a heap allocation.
+/// Any of the configured laws, dispatched by a match (no virtual call). The AFSMC's
+/// parameter vectors are boxed once, when the law is built, so the enum stays small; the
+/// step itself allocates nothing.
 #[derive(Clone, Debug)]
 pub enum AnyController {
     Afsmc(Box<Afsmc>),
@@ -320,6 +283,16 @@ impl AnyController {
             ControllerKind::SmcBoundary => AnyController::Smc(Smc::new(config, true)),
         })
     }
+}
+
+/// The controller's half of the tick for this configuration: its law behind the sample
+/// validation of `[limits]`.
+pub fn control_tick(config: &Config) -> Result<ControlTick<AnyController>, BuildError> {
+    Ok(ControlTick::new(
+        AnyController::from_config(config)?,
+        config.limits,
+        config.timing.period_ns,
+    ))
 }
 
 impl Controller for AnyController {

@@ -32,10 +32,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use afsmc_common::config::{Mode, PlantKind, RealtimeConfig};
 use afsmc_common::iox;
 use afsmc_common::plant_port::{PlantPort, Take};
-use afsmc_common::Config;
+use afsmc_config::Config;
+use afsmc_config::{Mode, PlantKind, RealtimeConfig};
 
 /// The bridged p99 wanted, as a multiple of the bare Zenoh p99 of the same run.
 const TARGET_RATIO: f64 = 1.5;

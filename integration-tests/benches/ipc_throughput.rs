@@ -32,9 +32,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use afsmc_common::config::RealtimeConfig;
 use afsmc_common::iox::{self, ServiceKind, Wake};
 use afsmc_common::wire::{ControlInput, PlantState, ServiceNames, WIRE_VERSION};
+use afsmc_config::RealtimeConfig;
 use iceoryx2::prelude::*;
 
 /// Set in the child: the instance whose services the pong side serves.

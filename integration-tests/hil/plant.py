@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The reference hardware-in-the-loop plant: SPEC.md's inverted pendulum in Python.
+"""The reference hardware-in-the-loop plant: the inverted pendulum of docs/control-problem.md in Python.
 
 It speaks docs/wire.md over iceoryx2 0.10.0 (PyPI) and replaces `plant-sim` unchanged:
 the controller does not know which plant it drives. docs/hil.md §2 walks through it.
@@ -328,7 +328,7 @@ def apply_realtime(rt):
         log("warn", f"cannot lock memory (realtime.mlockall): {os.strerror(ctypes.get_errno())}")
 
 
-# --- The pendulum (SPEC.md, eqs. 29–31) and its integrator -----------------------------
+# --- The pendulum (docs/control-problem.md, eqs. 29–31) and its integrator -----------------------------
 class Pendulum:
     def __init__(self, plant, period_ns, seed):
         m = plant["model"]

@@ -32,6 +32,8 @@ pub fn bin_dir() -> &'static Path {
                 "build",
                 "--release",
                 "-p",
+                "afsmc-launcher",
+                "-p",
                 "afsmc-controller",
                 "-p",
                 "plant-sim",

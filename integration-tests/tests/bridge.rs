@@ -11,8 +11,9 @@ use std::process::Command;
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use afsmc_common::config::{Mode, PlantKind};
-use afsmc_common::{flags, Config};
+use afsmc_common::flags;
+use afsmc_config::Config;
+use afsmc_config::{Mode, PlantKind};
 use integration_tests::{
     assert_nothing_left, bin, bin_dir, instance, report, run_afsmc, scratch, start_afsmc,
     telemetry_lines, wait_for_child, workspace_root, Guard,

@@ -7,11 +7,12 @@ use std::process::Command;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use afsmc_common::config::Mode;
+use afsmc_common::flags;
 use afsmc_common::iox::{self, ServiceKind};
 use afsmc_common::plant_port::{PlantPort, Take};
 use afsmc_common::wire::{ControllerStatus, ServiceNames};
-use afsmc_common::{flags, Config};
+use afsmc_config::Config;
+use afsmc_config::Mode;
 use integration_tests::{
     assert_nothing_left, bin, config_file, instance, report, run_afsmc, scratch, start_afsmc,
     telemetry_lines, wait_for_child, wait_for_new_child, Guard,

@@ -22,7 +22,7 @@ use serde_json::Value;
 
 const BOUND: Duration = Duration::from_secs(300);
 
-/// Lockstep: plant.py's pendulum is SPEC.md's model with its own classical RK4, the same
+/// Lockstep: plant.py's pendulum is the model of docs/control-problem.md with its own classical RK4, the same
 /// substeps, the same IEEE-754 operations in the same order and the same libm, so the
 /// figures are equal to the bit (measured on nominal, sine, step and heavy, 20 s:
 /// telemetry.csv identical, every figure's difference 0). The bound sits between the two
@@ -235,10 +235,13 @@ fn max_abs_difference(a: &[String], b: &[String], name: &str) -> f64 {
 /// configuration) over the u the plant applied at each tick of `out`, and returns the
 /// largest per-tick |x1 − x1 replayed|: the plant's integrator alone, whatever the timing.
 fn replay_difference(out: &Path) -> f64 {
-    let file = afsmc_common::ConfigFile::read(&out.join("config.toml")).unwrap();
-    let config = afsmc_common::Config::layered(None, Some(&file)).unwrap();
-    let mut plant =
-        afsmc_common::PendulumPlant::new(&config.plant, config.timing.period_ns, config.run.seed);
+    let file = afsmc_config::ConfigFile::read(&out.join("config.toml")).unwrap();
+    let config = afsmc_config::Config::layered(None, Some(&file)).unwrap();
+    let mut plant = afsmc_model::PendulumPlant::new(
+        &config.plant.setup(),
+        config.timing.period_ns,
+        config.run.seed,
+    );
     let lines = telemetry_lines(out);
     let (x1, u) = (column(&lines, "x1"), column(&lines, "u_applied"));
     let mut worst = 0.0f64;
@@ -621,8 +624,8 @@ fn a_stopped_run_stops_the_python_plant_and_it_leaves_nothing_behind() {
 
 /// The plant alone, on a complete configuration whose start-up timeout is `timeout_ms`.
 fn plant_alone(dir: &Path, inst: &str, timeout_ms: u64) -> Guard {
-    let mut config = afsmc_common::Config::default();
-    config.run.mode = afsmc_common::Mode::Lockstep;
+    let mut config = afsmc_config::Config::default();
+    config.run.mode = afsmc_config::Mode::Lockstep;
     config.timing.startup_timeout_ms = timeout_ms;
     let path = dir.join("config.toml");
     std::fs::write(&path, config.to_toml()).unwrap();

@@ -1,5 +1,5 @@
 //! The `tuned` profile (issue 8) over IPC: the real binaries in lockstep, in each of
-//! SPEC.md's five scenarios, keep the pendulum up, every u finite and within u-max, never
+//! the five scenarios of docs/control-problem.md, keep the pendulum up, every u finite and within u-max, never
 //! saturate after 0.5 s, and divide by a ĝ ≥ g-min; and lockstep is the same computation
 //! as in-process for this profile too, so every in-process figure of controller/tests/tune.rs
 //! holds over IPC.

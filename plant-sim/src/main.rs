@@ -9,11 +9,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use afsmc_common::config::{FaultsConfig, MissedTickPolicy, Mode};
 use afsmc_common::plant_port::{PlantPort, Take};
-use afsmc_common::time::{tick_count, tick_time_s};
+use afsmc_common::time::{every, tick_count};
 use afsmc_common::wire::{check_instance_name, PlantStatus, PlantTelemetry, WIRE_VERSION};
-use afsmc_common::{flags, iox, Actuation, Config, ConfigFile, PendulumPlant};
+use afsmc_common::{flags, iox};
+use afsmc_config::{Config, ConfigFile, MissedTickPolicy, Mode};
+use afsmc_model::{Due, PlantSample, PlantTick, Settled};
 use anyhow::Context as _;
 use clap::Parser;
 
@@ -41,17 +42,10 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let filter = args
-        .log_level
-        .as_deref()
-        .and_then(|l| tracing_subscriber::EnvFilter::try_new(l).ok())
-        .or_else(|| tracing_subscriber::EnvFilter::try_from_default_env().ok())
-        .unwrap_or_else(|| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+    if let Err(e) = afsmc_common::logging::init(args.log_level.as_deref()) {
+        eprintln!("plant-sim: {e}");
+        return ExitCode::from(2);
+    }
     let config = match load(&args) {
         Ok(c) => c,
         Err(e) => {
@@ -126,8 +120,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
     let ticks = tick_count(config.run.duration_s, period_ns);
     let lockstep_timeout_ns = config.timing.lockstep_timeout_ms * 1_000_000;
     let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
-    let mut plant = PendulumPlant::new(&config.plant, period_ns, config.run.seed);
-    let mut actuation = Actuation::new(config.timing.delay_ticks, config.timing.fallback);
+    let mut plant = config.plant_tick();
     let mut counts = Counts::default();
     tracing::info!(ticks, "running");
 
@@ -154,7 +147,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             // Overrun past the next deadline: skip the ticks whose deadline has passed.
             if config.timing.missed_tick_policy == MissedTickPolicy::Skip {
                 while k < ticks && start_ns + (k + 1) * period_ns <= wake {
-                    skip_tick(&mut port, &mut plant, &mut actuation, k, &stop, &mut counts)?;
+                    skip_tick(&mut port, &mut plant, &stop, &mut counts)?;
                     k += 1;
                 }
             }
@@ -162,11 +155,11 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
         if k == faults.stall_plant_at_tick && faults.stall_plant_ms > 0 {
             std::thread::sleep(Duration::from_millis(faults.stall_plant_ms));
         }
+        // The plant's half of the tick (afsmc_model::tick): the state, the wire, settle.
         let sample = plant.sample();
-        let t = tick_time_s(k, period_ns);
         // Injected faults: a state not published (the controller never sees tick k), or NaN.
-        let dropped = FaultsConfig::hits(faults.drop_state_every, k);
-        let x1_published = if FaultsConfig::hits(faults.nan_state_every, k) {
+        let dropped = every(faults.drop_state_every, k);
+        let x1_published = if every(faults.nan_state_every, k) {
             counts.corrupted += 1;
             f64::NAN
         } else {
@@ -176,7 +169,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             counts.dropped += 1;
             iox::monotonic_ns()
         } else {
-            port.publish_state(k, t, x1_published, sample.measured[1], 0)?
+            port.publish_state(k, sample.t, x1_published, sample.measured[1], 0)?
         };
 
         let (answer, round_trip_ns) = if dropped {
@@ -193,62 +186,43 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
         } else {
             (None, 0)
         };
-        let applied = if !lockstep && config.timing.delay_ticks == 1 {
+        let due = if !lockstep && config.timing.delay_ticks == 1 {
             // The answer to k − 1 must have arrived by now (one period after its state).
-            let due = if k == 0 {
+            Due::Delayed(if k == 0 {
                 Some(0.0)
             } else {
                 take(&mut port, k - 1, 0, &stop)?.0
-            };
-            actuation.apply_due(due)
+            })
         } else {
-            actuation.apply(k, answer)
+            Due::ThisTick(answer)
         };
-        let mut row_flags = 0;
+        let settled = plant.settle(&sample, due);
         let stalled = k == faults.stall_plant_at_tick && faults.stall_plant_ms > 0;
-        if dropped || x1_published.is_nan() || stalled {
-            row_flags |= flags::INJECTED_FAULT;
-        }
-        if applied.missed {
-            row_flags |= flags::DEADLINE_MISS;
-            counts.misses += 1;
-        }
-        if applied.refused {
-            row_flags |= flags::CONTROL_REFUSED;
-        }
-        let fallen = config.limits.fallen(sample.x[0]);
-        if fallen {
-            row_flags |= flags::FALLEN;
-        }
-        let row = PlantTelemetry {
-            epoch,
-            seq: k,
-            t_s: t,
-            x1_rad: sample.x[0],
-            x2_rad_s: sample.x[1],
-            f: sample.f,
-            g: sample.g,
-            d: sample.d,
-            u_applied: applied.u,
-            u_received: answer.unwrap_or(f64::NAN),
+        let injected = if dropped || x1_published.is_nan() || stalled {
+            flags::INJECTED_FAULT
+        } else {
+            0
+        };
+        counts.misses += u64::from(settled.applied.missed);
+        let row = telemetry_row(
+            port.epoch(),
+            &sample,
+            &settled,
+            answer,
             round_trip_ns,
             lateness_ns,
-            flags: row_flags,
-            wire_version: WIRE_VERSION,
-        };
+            injected,
+        );
         if !port.publish_telemetry(row, lockstep, telemetry_wait, &stop)? {
             counts.lost_telemetry += 1;
         }
-        if fallen {
+        if settled.fallen {
             tracing::error!(
                 tick = k,
                 x1_rad = sample.x[0],
                 "the pendulum fell: |x1| passed limits.fallen-angle-rad"
             );
             break;
-        }
-        if k < ticks {
-            plant.advance(applied.u);
         }
         k += 1;
     }
@@ -329,39 +303,48 @@ fn take(
     })
 }
 
-/// A tick whose deadline passed while the plant overran: no state is published, the
-/// fallback is integrated, and the tick is recorded as missed and skipped.
-fn skip_tick(
-    port: &mut PlantPort,
-    plant: &mut PendulumPlant,
-    actuation: &mut Actuation,
-    k: u64,
-    stop: &AtomicBool,
-    counts: &mut Counts,
-) -> anyhow::Result<()> {
-    let sample = plant.sample();
-    let applied = actuation.apply_due(None);
-    counts.misses += 1;
-    counts.skipped += 1;
-    let row = PlantTelemetry {
-        epoch: port.epoch(),
-        seq: k,
+/// One row of plant telemetry: what only the plant knows about tick `sample.k`.
+fn telemetry_row(
+    epoch: u64,
+    sample: &PlantSample,
+    settled: &Settled,
+    answer: Option<f64>,
+    round_trip_ns: u64,
+    lateness_ns: i64,
+    extra_flags: u32,
+) -> PlantTelemetry {
+    PlantTelemetry {
+        epoch,
+        seq: sample.k,
         t_s: sample.t,
         x1_rad: sample.x[0],
         x2_rad_s: sample.x[1],
         f: sample.f,
         g: sample.g,
         d: sample.d,
-        u_applied: applied.u,
-        u_received: f64::NAN,
-        round_trip_ns: 0,
-        lateness_ns: 0,
-        flags: flags::DEADLINE_MISS | flags::SKIPPED_TICK,
+        u_applied: settled.applied.u,
+        u_received: answer.unwrap_or(f64::NAN),
+        round_trip_ns,
+        lateness_ns,
+        flags: settled.flags | extra_flags,
         wire_version: WIRE_VERSION,
-    };
+    }
+}
+
+/// A tick whose deadline passed while the plant overran: no state is published, the
+/// fallback is integrated, and the tick is recorded as missed and skipped.
+fn skip_tick(
+    port: &mut PlantPort,
+    plant: &mut PlantTick,
+    stop: &AtomicBool,
+    counts: &mut Counts,
+) -> anyhow::Result<()> {
+    let (sample, settled) = plant.skip();
+    counts.misses += 1;
+    counts.skipped += 1;
+    let row = telemetry_row(port.epoch(), &sample, &settled, None, 0, 0, 0);
     if !port.publish_telemetry(row, false, Duration::ZERO, stop)? {
         counts.lost_telemetry += 1;
     }
-    plant.advance(applied.u);
     Ok(())
 }

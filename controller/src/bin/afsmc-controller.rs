@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use afsmc_common::wire::check_instance_name;
-use afsmc_common::{Config, ConfigFile};
+use afsmc_config::{Config, ConfigFile};
 use anyhow::Context as _;
 use clap::Parser;
 
@@ -40,7 +40,10 @@ fn load(args: &Args) -> anyhow::Result<Config> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    afsmc_controller::init_logging(args.log_level.as_deref());
+    if let Err(e) = afsmc_common::logging::init(args.log_level.as_deref()) {
+        eprintln!("afsmc-controller: {e}");
+        return ExitCode::from(2);
+    }
     let config = match load(&args) {
         Ok(c) => c,
         Err(e) => {

@@ -1,0 +1,95 @@
+//! The controller side of the protocol: the services the controller daemon opens, and
+//! the few operations its loop needs (wait for a state, take the newest, answer, publish
+//! telemetry and status). The plant side is [`crate::plant_port`].
+//!
+//! [`ControlPort`] holds iceoryx2 `ipc` ports, which are not `Send`: open and use it on
+//! the thread that runs the tick.
+
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::iox::{self, IpcError, ServiceKind, Wake};
+use crate::plant_port::send_telemetry;
+use crate::services::InstanceServices;
+use crate::wire::{ControlInput, ControllerStatus, ControllerTelemetry, PlantState, ServiceNames};
+
+/// The controller's end of an instance's services.
+#[allow(missing_debug_implementations)]
+pub struct ControlPort {
+    names: ServiceNames,
+    state: Subscriber<ipc::Service, PlantState, ()>,
+    state_listener: Listener<ipc::Service>,
+    control: Publisher<ipc::Service, ControlInput, ()>,
+    control_notifier: Notifier<ipc::Service>,
+    telemetry: Publisher<ipc::Service, ControllerTelemetry, ()>,
+    status: Publisher<ipc::Service, ControllerStatus, ()>,
+    // Declared last: dropped after every port.
+    services: InstanceServices,
+}
+
+impl ControlPort {
+    /// Opens (or creates) the services of `instance` as its controller.
+    pub fn open(instance: &str) -> Result<Self, IpcError> {
+        let services = InstanceServices::open(&format!("controller-{instance}"), instance)?;
+        let n = services.names.clone();
+        Ok(Self {
+            state: iox::subscriber(&services.state, &n.state, ServiceKind::Sample)?,
+            state_listener: iox::listener(&services.state_event, &n.state_event)?,
+            control: iox::publisher(&services.control, &n.control)?,
+            control_notifier: iox::notifier(&services.control_event, &n.control_event)?,
+            telemetry: iox::publisher(&services.controller_telemetry, &n.controller_telemetry)?,
+            status: iox::publisher(&services.controller_status, &n.controller_status)?,
+            names: n,
+            services,
+        })
+    }
+
+    /// Waits for the plant's state event at most `timeout`, then drains the event.
+    pub fn wait_for_state(&self, timeout: Duration) -> Wake {
+        let wake = iox::wait_for_event(&self.state_listener, timeout);
+        iox::drain(&self.state_listener);
+        wake
+    }
+
+    /// The next state sample received, oldest first.
+    pub fn receive_state(&self) -> Result<Option<PlantState>, IpcError> {
+        iox::receive(&self.state, &self.names.state)
+    }
+
+    /// Publishes a control and wakes the plant.
+    pub fn publish_control(&self, input: ControlInput) -> Result<(), IpcError> {
+        iox::send(&self.control, input, &self.names.control)?;
+        iox::notify(&self.control_notifier, &self.names.control_event)
+    }
+
+    /// Publishes one row of controller telemetry. With `wait` (lockstep) it retries while
+    /// the subscriber's buffer is full, up to `wait_limit`; returns false if it was dropped.
+    pub fn publish_telemetry(
+        &self,
+        row: ControllerTelemetry,
+        wait: bool,
+        wait_limit: Duration,
+        stop: &AtomicBool,
+    ) -> Result<bool, IpcError> {
+        send_telemetry(
+            &self.telemetry,
+            &self.services.controller_telemetry,
+            row,
+            &self.names.controller_telemetry,
+            wait,
+            wait_limit,
+            stop,
+        )
+    }
+
+    /// Publishes the controller's counters (at least once a second and at exit).
+    pub fn publish_status(&self, status: ControllerStatus) -> Result<(), IpcError> {
+        iox::send(&self.status, status, &self.names.controller_status).map(|_| ())
+    }
+}

@@ -1,0 +1,225 @@
+use std::f64::consts::PI;
+
+use crate::schema::*;
+use crate::*;
+use proptest::prelude::*;
+
+fn file(text: &str) -> ConfigFile {
+    ConfigFile {
+        origin: "test.toml".into(),
+        text: text.into(),
+    }
+}
+
+#[test]
+fn defaults_equal_the_liu_profile_and_validate() {
+    let layered = Config::layered(None, None).unwrap();
+    assert_eq!(layered, Config::default());
+    Config::default().validate().unwrap();
+}
+
+#[test]
+fn paper_profile_changes_only_its_keys() {
+    let c = Config::layered(Some("paper"), None).unwrap();
+    assert_eq!(c.profile, "paper");
+    assert_eq!(c.controller.k1, 5.0);
+    assert_eq!(c.controller.afsmc.r1, 5.0);
+    assert_eq!(c.controller.afsmc.offset, 0.0);
+    assert_eq!(c.reference.angular_frequency_rad_s, PI);
+    assert_eq!(c.timing, TimingConfig::default());
+    c.validate().unwrap();
+}
+
+#[test]
+fn the_file_names_its_profile_and_overrides_keys() {
+    let c = Config::layered(
+        None,
+        Some(&file("profile = \"paper\"\n[controller]\nk1 = 7.0\n")),
+    )
+    .unwrap();
+    assert_eq!(c.profile, "paper");
+    assert_eq!(c.controller.k1, 7.0);
+    assert_eq!(c.controller.afsmc.r1, 5.0);
+    let c = Config::layered(Some("liu"), Some(&file("profile = \"paper\"\n"))).unwrap();
+    assert_eq!(c.profile, "liu");
+}
+
+#[test]
+fn unknown_keys_and_wrong_types_name_the_key() {
+    let e = Config::layered(None, Some(&file("[controller.afsmc]\nrr1 = 3.0\n"))).unwrap_err();
+    let m = e.to_string();
+    assert!(m.contains("controller.afsmc") && m.contains("rr1"), "{m}");
+    let e = Config::layered(None, Some(&file("[timing]\nperiod-ns = \"fast\"\n"))).unwrap_err();
+    assert!(e.to_string().contains("timing.period-ns"), "{e}");
+    let e = Config::layered(None, Some(&file("this is not toml"))).unwrap_err();
+    assert!(e.to_string().contains("not valid TOML"), "{e}");
+    assert!(matches!(
+        Config::layered(Some("nope"), None),
+        Err(ConfigError::UnknownProfile { .. })
+    ));
+}
+
+#[test]
+fn out_of_range_values_name_key_value_and_range() {
+    let mut c = Config::default();
+    c.controller.afsmc.r1 = -1.0;
+    c.timing.control_deadline_ns = 2_000_000;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("controller.afsmc.r1") && m.contains("-1"), "{m}");
+    assert!(
+        m.contains("timing.control-deadline-ns") && m.contains("2000000"),
+        "{m}"
+    );
+    let mut c = Config::default();
+    c.fuzzy.state_basis.inputs[1].terms[0].membership = afsmc_common::fuzzy::Membership::Gaussian {
+        center: 0.0,
+        width: 0.0,
+    };
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("fuzzy.state-basis.inputs[1].terms[0]"), "{m}");
+}
+
+#[test]
+fn an_empty_rule_base_is_refused() {
+    let e = Config::layered(None, Some(&file("[fuzzy.switching-basis]\nrules = []\n")))
+        .unwrap()
+        .validate()
+        .unwrap_err();
+    assert!(e.to_string().contains("fuzzy.switching-basis.rules"), "{e}");
+}
+
+#[test]
+fn changing_the_disturbance_kind_replaces_its_table() {
+    let c = Config::layered(
+        None,
+        Some(&file(
+            "[plant.disturbance]\nkind = \"step\"\namplitude = 1.0\nstart-s = 2.0\n",
+        )),
+    )
+    .unwrap();
+    assert_eq!(
+        c.plant.disturbance,
+        DisturbanceConfig::Step {
+            amplitude: 1.0,
+            start_s: 2.0
+        }
+    );
+}
+
+#[test]
+fn a_kind_that_selects_no_keys_keeps_the_other_keys_of_the_profile() {
+    let c = Config::layered(
+        Some("paper"),
+        Some(&file(
+            "[controller]\nkind = \"smc\"\n[plant]\nkind = \"command\"\ncommand = [\"./rig\"]\n",
+        )),
+    )
+    .unwrap();
+    assert_eq!(c.controller.kind, ControllerKind::Smc);
+    assert_eq!(c.controller.k1, 5.0, "paper's k1 stays");
+    assert_eq!(c.controller.afsmc.r1, 5.0);
+    assert_eq!(c.plant.kind, PlantKind::Command);
+    assert_eq!(c.plant.command, vec!["./rig".to_string()]);
+    c.validate().unwrap();
+}
+
+#[test]
+fn the_plant_source_is_validated() {
+    let hil = Config::layered(Some("hil-python"), None).unwrap();
+    hil.validate().unwrap();
+    assert_eq!(hil.plant.kind, PlantKind::Command);
+    let mut c = Config::default();
+    assert_eq!(c.plant.kind, PlantKind::Sim);
+    c.plant.kind = PlantKind::Command;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("plant.command"), "{m}");
+    c.plant.command = vec!["python3".into()];
+    c.validate().unwrap();
+    c.plant.kind = PlantKind::External;
+    c.plant.external_timeout_ms = 0;
+    c.run.mode = Mode::Inprocess;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(
+        m.contains("run.mode") && m.contains("plant.external-timeout-ms"),
+        "{m}"
+    );
+}
+
+#[test]
+fn the_printed_configuration_reads_back_equal() {
+    let mut c = Config::layered(Some("paper"), None).unwrap();
+    c.apply_scenario(Scenario::Noisy);
+    let back = Config::layered(None, Some(&file(&c.to_toml()))).unwrap();
+    assert_eq!(back, c);
+}
+
+#[test]
+fn the_bridge_table_is_validated_key_by_key() {
+    let c = Config::default();
+    assert_eq!(c.bridge.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+    assert!(!c.bridge.multicast_scouting && !c.bridge.start);
+    let c = Config::layered(
+        None,
+        Some(&file(
+            "[plant]\nkind = \"external\"\n[bridge]\nstart = true\nlink = \"rig-1\"\n\
+             mode = \"client\"\nlisten = []\nconnect = [\"tcp/10.0.0.2:7447\"]\n",
+        )),
+    )
+    .unwrap();
+    c.validate().unwrap();
+    assert_eq!(c.bridge.mode, ZenohMode::Client);
+    let e = Config::layered(None, Some(&file("[bridge]\nlisen = []\n"))).unwrap_err();
+    assert!(e.to_string().contains("lisen"), "{e}");
+    let e = Config::layered(None, Some(&file("[bridge]\nmode = \"router\"\n"))).unwrap_err();
+    assert!(e.to_string().contains("bridge.mode"), "{e}");
+
+    let mut c = Config::default();
+    c.bridge.listen = vec!["udp/127.0.0.1:7447".into(), "tcp/127.0.0.1".into()];
+    c.bridge.connect = vec!["tcp/127.0.0.1:99999".into()];
+    c.bridge.link = "a/b".into();
+    c.bridge.start = true;
+    let m = c.validate().unwrap_err().to_string();
+    for key in [
+        "bridge.listen[0]",
+        "bridge.listen[1]",
+        "bridge.connect[0]",
+        "bridge.link",
+        "bridge.start",
+    ] {
+        assert!(m.contains(key), "{key} in {m}");
+    }
+    let mut c = Config::default();
+    c.bridge.mode = ZenohMode::Client;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("bridge.connect"), "{m}");
+    c.bridge.connect = vec!["tcp/[::1]:7447".into()];
+    c.validate().unwrap();
+    c.bridge.listen.clear();
+    c.bridge.connect.clear();
+    c.bridge.mode = ZenohMode::Peer;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("bridge.listen"), "{m}");
+}
+
+proptest! {
+    #[test]
+    fn no_text_makes_the_loader_panic(text in "\\PC{0,200}") {
+        if let Ok(c) = Config::layered(None, Some(&file(&text))) {
+            let _ = c.validate();
+        }
+    }
+
+    #[test]
+    fn no_number_makes_validation_panic(v in proptest::num::f64::ANY, i in 0usize..6) {
+        let mut c = Config::default();
+        match i {
+            0 => c.controller.k1 = v,
+            1 => c.controller.afsmc.r2 = v,
+            2 => c.plant.model.half_length_m = v,
+            3 => c.reference.amplitude_rad = v,
+            4 => c.limits.max_rate_rad_s = v,
+            _ => c.run.duration_s = v,
+        }
+        let _ = c.validate();
+    }
+}

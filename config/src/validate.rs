@@ -1,0 +1,382 @@
+//! Validation: every range and relation a run depends on, each problem named by its key.
+
+use std::f64::consts::PI;
+
+use crate::error::{ConfigError, Invalid};
+use crate::layers::PROFILES;
+use crate::schema::*;
+
+impl Config {
+    /// Checks ranges and relations; every problem is listed with its key, value and what is allowed.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let mut bad = Vec::new();
+        let mut check = |ok: bool, key: &str, value: String, allowed: &str| {
+            if !ok {
+                bad.push(Invalid {
+                    key: key.into(),
+                    value,
+                    allowed: allowed.into(),
+                });
+            }
+        };
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+
+        let t = &self.timing;
+        check(
+            (10_000..=1_000_000_000).contains(&t.period_ns),
+            "timing.period-ns",
+            t.period_ns.to_string(),
+            "from 10000 (100 kHz) to 1000000000 (1 Hz)",
+        );
+        let r = &self.run;
+        check(
+            positive(r.duration_s) && r.duration_s <= 1e6,
+            "run.duration-s",
+            r.duration_s.to_string(),
+            "a number of seconds > 0 and at most 1e6",
+        );
+        check(
+            t.control_deadline_ns > 0 && t.control_deadline_ns <= t.period_ns,
+            "timing.control-deadline-ns",
+            t.control_deadline_ns.to_string(),
+            &format!(
+                "> 0 and at most the period, timing.period-ns = {}",
+                t.period_ns
+            ),
+        );
+        check(
+            t.watchdog_ns > t.period_ns,
+            "timing.watchdog-ns",
+            t.watchdog_ns.to_string(),
+            &format!("longer than the period, timing.period-ns = {}", t.period_ns),
+        );
+        check(
+            t.delay_ticks <= 1,
+            "timing.delay-ticks",
+            t.delay_ticks.to_string(),
+            "0 or 1",
+        );
+        check(
+            t.startup_timeout_ms > 0,
+            "timing.startup-timeout-ms",
+            t.startup_timeout_ms.to_string(),
+            "> 0",
+        );
+        check(
+            t.lockstep_timeout_ms > 0,
+            "timing.lockstep-timeout-ms",
+            t.lockstep_timeout_ms.to_string(),
+            "> 0",
+        );
+
+        let rf = &self.reference;
+        check(
+            rf.amplitude_rad.is_finite(),
+            "reference.amplitude-rad",
+            rf.amplitude_rad.to_string(),
+            "a finite number",
+        );
+        check(
+            non_negative(rf.angular_frequency_rad_s),
+            "reference.angular-frequency-rad-s",
+            rf.angular_frequency_rad_s.to_string(),
+            "a finite number >= 0",
+        );
+
+        let c = &self.controller;
+        check(
+            positive(c.k1),
+            "controller.k1",
+            c.k1.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            c.safe_u.is_finite(),
+            "controller.safe-u",
+            c.safe_u.to_string(),
+            "a finite number",
+        );
+        let a = &c.afsmc;
+        for (key, v) in [
+            ("controller.afsmc.r1", a.r1),
+            ("controller.afsmc.r2", a.r2),
+            ("controller.afsmc.r3", a.r3),
+        ] {
+            check(
+                non_negative(v),
+                key,
+                v.to_string(),
+                "an adaptation rate: a finite number >= 0",
+            );
+        }
+        check(
+            a.theta_init.is_finite(),
+            "controller.afsmc.theta-init",
+            a.theta_init.to_string(),
+            "a finite number",
+        );
+        check(
+            non_negative(a.offset),
+            "controller.afsmc.offset",
+            a.offset.to_string(),
+            "a finite number >= 0 (0.001 in the book, 0 for none)",
+        );
+        check(
+            positive(a.g_min),
+            "controller.afsmc.g-min",
+            a.g_min.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(a.theta_max),
+            "controller.afsmc.theta-max",
+            a.theta_max.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(a.u_max),
+            "controller.afsmc.u-max",
+            a.u_max.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            !a.projection || a.theta_init.abs() <= a.theta_max,
+            "controller.afsmc.theta-init",
+            a.theta_init.to_string(),
+            &format!("within ±theta-max ({}) when projection is on", a.theta_max),
+        );
+        let s = &c.smc;
+        check(
+            positive(s.eta),
+            "controller.smc.eta",
+            s.eta.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            positive(s.boundary_layer),
+            "controller.smc.boundary-layer",
+            s.boundary_layer.to_string(),
+            "a finite number > 0",
+        );
+        check_model(&mut check, "controller.smc.nominal-model", &s.nominal_model);
+
+        let p = &self.plant;
+        check(
+            p.kind != PlantKind::Command || p.command.first().is_some_and(|c| !c.is_empty()),
+            "plant.command",
+            format!("{:?}", p.command),
+            "with plant.kind = \"command\": the program and its arguments, a non-empty list, \
+             e.g. [\"python3\", \"integration-tests/hil/plant.py\"]",
+        );
+        check(
+            p.external_timeout_ms > 0,
+            "plant.external-timeout-ms",
+            p.external_timeout_ms.to_string(),
+            "> 0",
+        );
+        check(
+            p.kind == PlantKind::Sim || r.mode != Mode::Inprocess,
+            "run.mode",
+            format!("\"{}\"", r.mode.name()),
+            &format!(
+                "lockstep or realtime with plant.kind = \"{}\" (inprocess simulates the plant \
+                 inside the launcher)",
+                p.kind.name()
+            ),
+        );
+        check_model(&mut check, "plant.model", &p.model);
+        let l = &self.limits;
+        check(
+            p.initial_angle_rad.is_finite() && p.initial_angle_rad.abs() < l.max_angle_rad,
+            "plant.initial-angle-rad",
+            p.initial_angle_rad.to_string(),
+            &format!(
+                "a finite angle within ±limits.max-angle-rad ({})",
+                l.max_angle_rad
+            ),
+        );
+        check(
+            p.initial_rate_rad_s.is_finite() && p.initial_rate_rad_s.abs() < l.max_rate_rad_s,
+            "plant.initial-rate-rad-s",
+            p.initial_rate_rad_s.to_string(),
+            &format!(
+                "a finite rate within ±limits.max-rate-rad-s ({})",
+                l.max_rate_rad_s
+            ),
+        );
+        check(
+            (1..=1000).contains(&p.rk4_substeps),
+            "plant.rk4-substeps",
+            p.rk4_substeps.to_string(),
+            "from 1 to 1000",
+        );
+        match p.disturbance {
+            DisturbanceConfig::None => {}
+            DisturbanceConfig::Sine {
+                amplitude,
+                angular_frequency_rad_s,
+            } => {
+                check(
+                    amplitude.is_finite(),
+                    "plant.disturbance.amplitude",
+                    amplitude.to_string(),
+                    "a finite number",
+                );
+                check(
+                    non_negative(angular_frequency_rad_s),
+                    "plant.disturbance.angular-frequency-rad-s",
+                    angular_frequency_rad_s.to_string(),
+                    "a finite number >= 0",
+                );
+            }
+            DisturbanceConfig::Step { amplitude, start_s } => {
+                check(
+                    amplitude.is_finite(),
+                    "plant.disturbance.amplitude",
+                    amplitude.to_string(),
+                    "a finite number",
+                );
+                check(
+                    non_negative(start_s),
+                    "plant.disturbance.start-s",
+                    start_s.to_string(),
+                    "a finite time >= 0",
+                );
+            }
+            DisturbanceConfig::Noise { std, cutoff_hz } => {
+                check(
+                    non_negative(std),
+                    "plant.disturbance.std",
+                    std.to_string(),
+                    "a finite number >= 0",
+                );
+                let nyquist = 0.5e9 / t.period_ns as f64;
+                check(
+                    positive(cutoff_hz) && cutoff_hz <= nyquist,
+                    "plant.disturbance.cutoff-hz",
+                    cutoff_hz.to_string(),
+                    &format!("> 0 and at most half the tick rate ({nyquist} Hz)"),
+                );
+            }
+        }
+        let n = &p.sensor_noise;
+        check(
+            non_negative(n.angle_std_rad),
+            "plant.sensor-noise.angle-std-rad",
+            n.angle_std_rad.to_string(),
+            "a finite number >= 0",
+        );
+        check(
+            non_negative(n.rate_std_rad_s),
+            "plant.sensor-noise.rate-std-rad-s",
+            n.rate_std_rad_s.to_string(),
+            "a finite number >= 0",
+        );
+
+        check(
+            positive(l.fallen_angle_rad) && l.fallen_angle_rad < PI,
+            "limits.fallen-angle-rad",
+            l.fallen_angle_rad.to_string(),
+            "an angle > 0 and < π",
+        );
+        check(
+            positive(l.max_angle_rad) && l.max_angle_rad < PI,
+            "limits.max-angle-rad",
+            l.max_angle_rad.to_string(),
+            "an angle > 0 and < π",
+        );
+        check(
+            positive(l.max_rate_rad_s),
+            "limits.max-rate-rad-s",
+            l.max_rate_rad_s.to_string(),
+            "a finite rate > 0",
+        );
+
+        for (key, spec, inputs) in [
+            ("fuzzy.state-basis", &self.fuzzy.state_basis, 2),
+            ("fuzzy.switching-basis", &self.fuzzy.switching_basis, 1),
+        ] {
+            if let Err(e) = FuzzyBasis::compile(spec, inputs) {
+                check(
+                    false,
+                    &format!("{key}.{}", e.at),
+                    "(see message)".into(),
+                    &e.message,
+                );
+            }
+        }
+        check(
+            self.realtime.fifo_priority <= 99,
+            "realtime.fifo-priority",
+            self.realtime.fifo_priority.to_string(),
+            "0 (normal scheduling) or a SCHED_FIFO priority from 1 to 99",
+        );
+        let b = &self.bridge;
+        for (list, key) in [(&b.listen, "bridge.listen"), (&b.connect, "bridge.connect")] {
+            for (i, endpoint) in list.iter().enumerate() {
+                if let Some(why) = endpoint_problem(endpoint) {
+                    check(false, &format!("{key}[{i}]"), format!("{endpoint:?}"), why);
+                }
+            }
+        }
+        check(
+            b.link.is_empty() || afsmc_common::wire::check_instance_name(&b.link).is_ok(),
+            "bridge.link",
+            format!("{:?}", b.link),
+            "empty (the instance name) or 1-48 characters from a-z A-Z 0-9 - _",
+        );
+        check(
+            b.mode != ZenohMode::Client || !b.connect.is_empty(),
+            "bridge.connect",
+            format!("{:?}", b.connect),
+            "with bridge.mode = \"client\": the Zenoh router's endpoint, \
+             e.g. [\"tcp/192.168.1.10:7447\"]",
+        );
+        check(
+            !b.listen.is_empty() || !b.connect.is_empty() || b.multicast_scouting,
+            "bridge.listen",
+            "[]".into(),
+            "an endpoint to listen on, or one in bridge.connect: otherwise the bridge \
+             can reach no other host",
+        );
+        check(
+            !b.start || (p.kind == PlantKind::External && r.mode != Mode::Inprocess),
+            "bridge.start",
+            "true".into(),
+            &format!(
+                "with the plant on another host: plant.kind = \"external\" (it is \"{}\") \
+                 and run.mode lockstep or realtime (it is \"{}\")",
+                p.kind.name(),
+                r.mode.name()
+            ),
+        );
+        check(
+            PROFILES.iter().any(|(n, _)| *n == self.profile),
+            "profile",
+            format!("{:?}", self.profile),
+            "a built-in profile name",
+        );
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigError::Invalid(bad))
+        }
+    }
+}
+
+fn check_model(check: &mut impl FnMut(bool, &str, String, &str), prefix: &str, m: &PendulumParams) {
+    for (name, v) in [
+        ("gravity-m-s2", m.gravity_m_s2),
+        ("pole-mass-kg", m.pole_mass_kg),
+        ("cart-mass-kg", m.cart_mass_kg),
+        ("half-length-m", m.half_length_m),
+    ] {
+        check(
+            v.is_finite() && v > 0.0,
+            &format!("{prefix}.{name}"),
+            v.to_string(),
+            "a finite number > 0",
+        );
+    }
+}

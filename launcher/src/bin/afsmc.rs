@@ -1,0 +1,664 @@
+//! `afsmc`: runs the AFSMC against the inverted pendulum and reports (docs/report.md).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use afsmc_common::wire::check_instance_name;
+use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, Scenario};
+use afsmc_launcher::record::{summary, write_telemetry_csv, Report, Timing};
+use afsmc_launcher::{launcher, run_inprocess, soak as soak_report_mod, tune};
+use anyhow::Context as _;
+use clap::{Parser, Subcommand, ValueEnum};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "afsmc",
+    version,
+    about = "Adaptive fuzzy sliding mode control of an inverted pendulum, in real time.",
+    long_about = "Runs the adaptive fuzzy sliding mode controller (AFSMC) of the paper against a \
+                  simulated inverted pendulum and writes a report (tracking error, chattering, \
+                  timing), the per-tick telemetry and the effective configuration."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the controller against the plant and write a report.
+    Run(RunArgs),
+    /// Run the realtime loop for minutes or hours, optionally under load, and judge its
+    /// timing against a budget, beside the machine's own timer measured in the same run.
+    Soak(SoakArgs),
+    /// Search the AFSMC's gains over the robustness scenarios and write a profile TOML.
+    Tune(TuneArgs),
+    /// Print or check configurations.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+    /// Overlay the tracking and u of several runs in one PNG and print their metrics side
+    /// by side with the paper's Table 1.
+    Compare(CompareArgs),
+    /// Show a running instance live in the terminal (read-only: it publishes nothing).
+    Watch(WatchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct CompareArgs {
+    /// Run folders written by `afsmc run` (each with report.json and telemetry.csv).
+    #[arg(required = true, num_args = 1.., value_name = "RUN_DIR")]
+    runs: Vec<PathBuf>,
+    /// Where to write the overlay figure.
+    #[arg(long, value_name = "FILE", default_value = "compare.png")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct WatchArgs {
+    /// The instance to attach to (the `--instance` of its `afsmc run`).
+    #[arg(long, value_name = "NAME")]
+    instance: String,
+    /// Seconds of history in the charts.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    window: f64,
+    /// Redraws per second.
+    #[arg(long, value_name = "HZ", default_value_t = 4.0)]
+    refresh: f64,
+    /// Leave as soon as the instance has ended (default: keep the last view until q).
+    #[arg(long)]
+    exit_when_ended: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum ConfigCommand {
+    /// Print the effective configuration as TOML (every key).
+    Print {
+        /// Built-in profile to start from: liu (the book's code), paper (as printed) or
+        /// tuned (found by `afsmc tune` for the paper's reference).
+        #[arg(long, default_value = "liu")]
+        profile: String,
+    },
+    /// Validate a configuration file; exit 0 if it is valid, 2 if not. Nothing runs.
+    Check {
+        /// The TOML file to check.
+        file: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ModeArg {
+    Inprocess,
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ScenarioArg {
+    Nominal,
+    Sine,
+    Step,
+    Heavy,
+    Noisy,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ControllerArg {
+    Afsmc,
+    Smc,
+    SmcBoundary,
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// TOML file whose keys override the profile (only the keys it names).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Built-in profile: liu (the book's code, the default), paper (constants as printed)
+    /// or tuned (found by `afsmc tune` for the paper's reference 0.1·sin(πt)).
+    /// Default: the file's `profile = "…"`, else liu.
+    #[arg(long, value_name = "NAME")]
+    profile: Option<String>,
+    /// Robustness scenario: nominal, sine (d = 0.5·sin t), step (d = 0.5 from 5 s), heavy
+    /// (m = 0.2 kg, l = 0.6 m in the plant only), noisy (sensor noise σ = 1e-4). Default:
+    /// the configuration's run.scenario (nominal).
+    #[arg(long, value_enum)]
+    scenario: Option<ScenarioArg>,
+    /// inprocess: one process, no IPC (the pure simulation); lockstep: two processes over
+    /// iceoryx2, the plant waiting for every answer (deterministic, as fast as IPC allows);
+    /// realtime: two processes, the plant paced at the period (1 kHz). Default: the
+    /// configuration's run.mode (realtime).
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
+    /// Control law: afsmc, smc (classical, sgn(s)) or smc-boundary (sat(s/Φ)).
+    /// Default: the configuration's controller.kind (afsmc).
+    #[arg(long, value_enum)]
+    controller: Option<ControllerArg>,
+    /// Run length: seconds (20, 0.5) or with a unit (30s, 10m, 1h). Default: the
+    /// configuration's run.duration-s (20 s).
+    #[arg(long, value_name = "D")]
+    duration: Option<String>,
+    /// Instance name, which keeps this run's IPC services apart from any other's.
+    /// Default: a fresh name per run.
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Output folder. Default: runs/<UTC timestamp>-<profile>-<mode>/.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
+    #[arg(long, value_name = "LEVEL")]
+    log_level: Option<String>,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(
+    long_about = "Searches the AFSMC's gains (k1, r1, r2, r3; optionally g-min and the \
+                  Gaussian widths) with Nelder–Mead in log space, every candidate run in \
+                  process in each scenario, in parallel, with projection and saturation on. \
+                  Cost J = Σ over the scenarios of ITSE(10 s)/4.6e-6 + (TV(u)/60)² + \
+                  10·log10(1 + P/1e-7) (P: u's power share above 50 Hz, where there is no \
+                  sensor noise nor a step disturbance) + the saturated ticks after 0.5 s; a run that diverged costs \
+                  1e8·(2 − completed fraction) instead. Writes the best as a profile TOML (only the keys that differ \
+                  from liu) and prints a before/after table and the trade-off between \
+                  nominal ITSE and noisy total variation."
+)]
+struct TuneArgs {
+    /// TOML file whose keys override the profile: the starting point, the plant and the
+    /// reference to tune for.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Built-in profile to start from. Default: the file's `profile = "…"`, else liu.
+    #[arg(long, value_name = "NAME")]
+    profile: Option<String>,
+    /// Scenarios of the cost, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = tune::parse_scenario,
+          default_value = "nominal,sine,step,heavy,noisy")]
+    scenarios: Vec<Scenario>,
+    /// Parameters to search, comma-separated: k1, r1, r2, r3, g-min, state-width,
+    /// switching-width.
+    #[arg(long, value_delimiter = ',', default_value = "k1,r1,r2,r3")]
+    params: Vec<tune::Parameter>,
+    /// Cost evaluations (each runs every scenario once).
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    budget: usize,
+    /// Seed of the search's simplexes (the sensor noise keeps the configuration's run.seed).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    seed: u64,
+    /// The exploring simplexes' step, in decades of every parameter (the refining
+    /// restarts halve it).
+    #[arg(long, value_name = "DECADES", default_value_t = tune::DEFAULT_STEP_DECADES)]
+    step: f64,
+    /// Where to write the profile TOML.
+    #[arg(long, value_name = "FILE", default_value = "tuned.toml")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct SoakArgs {
+    /// TOML file whose keys override the profile (the budget is in its [soak] table).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// How long: seconds (600) or with a unit (10m, 1h). Default: 10m.
+    #[arg(long, value_name = "D", default_value = "10m")]
+    duration: String,
+    /// Busy threads the launcher runs as load while the loop runs. Default: 0.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    load: usize,
+    /// Instance name. Default: a fresh name.
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Output folder for soak.json and soak.md. Default: runs/<UTC timestamp>-soak/.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
+    #[arg(long, value_name = "LEVEL")]
+    log_level: Option<String>,
+}
+
+/// A failure the user must fix before anything runs (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct UsageError(String);
+
+fn init_logging(level: Option<&str>) -> anyhow::Result<()> {
+    afsmc_common::logging::init(level).map_err(usage)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => init_logging(args.log_level.as_deref()).and_then(|()| run(args)),
+        Command::Config(cmd) => config_command(cmd),
+        Command::Soak(args) => init_logging(args.log_level.as_deref()).and_then(|()| soak(args)),
+        Command::Tune(args) => tune_command(args),
+        Command::Compare(args) => compare_command(args),
+        Command::Watch(args) => watch_command(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            if e.downcast_ref::<UsageError>().is_some() {
+                eprintln!("afsmc: {e}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("afsmc: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn usage(e: impl std::fmt::Display) -> anyhow::Error {
+    UsageError(e.to_string()).into()
+}
+
+fn config_command(cmd: ConfigCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        ConfigCommand::Print { profile } => {
+            let config = Config::layered(Some(&profile), None).map_err(usage)?;
+            print!("{}", config.to_toml());
+            Ok(ExitCode::SUCCESS)
+        }
+        ConfigCommand::Check { file } => {
+            let config = load_config(Some(&file), None)?;
+            config.validate().map_err(usage)?;
+            println!("{}: valid (profile {})", file.display(), config.profile);
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn load_config(file: Option<&Path>, profile: Option<&str>) -> anyhow::Result<Config> {
+    let file = file.map(ConfigFile::read).transpose().map_err(usage)?;
+    let mut config = Config::layered(profile, file.as_ref()).map_err(usage)?;
+    let scenario = config.run.scenario;
+    config.apply_scenario(scenario);
+    Ok(config)
+}
+
+/// The effective configuration of `afsmc run`: defaults, profile, file, scenario, flags.
+fn run_config(args: &RunArgs) -> anyhow::Result<Config> {
+    let mut config = load_config(args.config.as_deref(), args.profile.as_deref())?;
+    if let Some(s) = args.scenario {
+        let scenario = match s {
+            ScenarioArg::Nominal => Scenario::Nominal,
+            ScenarioArg::Sine => Scenario::Sine,
+            ScenarioArg::Step => Scenario::Step,
+            ScenarioArg::Heavy => Scenario::Heavy,
+            ScenarioArg::Noisy => Scenario::Noisy,
+        };
+        config.apply_scenario(scenario);
+    }
+    if let Some(m) = args.mode {
+        config.run.mode = match m {
+            ModeArg::Inprocess => Mode::Inprocess,
+            ModeArg::Lockstep => Mode::Lockstep,
+            ModeArg::Realtime => Mode::Realtime,
+        };
+    }
+    if let Some(c) = args.controller {
+        config.controller.kind = match c {
+            ControllerArg::Afsmc => ControllerKind::Afsmc,
+            ControllerArg::Smc => ControllerKind::Smc,
+            ControllerArg::SmcBoundary => ControllerKind::SmcBoundary,
+        };
+    }
+    if let Some(d) = &args.duration {
+        config.run.duration_s = afsmc_common::time::parse_duration_s(d)
+            .map_err(|e| usage(format!("--duration: {e}")))?;
+    }
+    config.validate().map_err(usage)?;
+    Ok(config)
+}
+
+fn default_out_dir(config: &Config) -> PathBuf {
+    let stamp: String = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+        .to_string()
+        .chars()
+        .filter(|c| *c != '-' && *c != ':')
+        .collect();
+    PathBuf::from("runs").join(format!(
+        "{stamp}-{}-{}",
+        config.profile,
+        config.run.mode.name()
+    ))
+}
+
+/// SIGINT and SIGTERM raise `stop`; which one came decides the exit code.
+struct Signals {
+    stop: Arc<AtomicBool>,
+    terminate: Arc<AtomicBool>,
+}
+
+impl Signals {
+    fn install() -> anyhow::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let terminate = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(signal, Arc::clone(&stop))
+                .context("cannot install the signal handler")?;
+        }
+        signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&terminate))
+            .context("cannot install the signal handler")?;
+        Ok(Self { stop, terminate })
+    }
+
+    /// 130 after SIGINT, 143 after SIGTERM.
+    fn exit_code(&self) -> ExitCode {
+        ExitCode::from(if self.terminate.load(Ordering::Relaxed) {
+            143
+        } else {
+            130
+        })
+    }
+}
+
+/// The instance name, the output folder (created, with config.toml written) and the
+/// configuration completed with the run's own paths.
+fn prepare_run(
+    mut config: Config,
+    instance: Option<&String>,
+    out: Option<PathBuf>,
+    default_out: impl FnOnce(&Config) -> PathBuf,
+) -> anyhow::Result<(Config, String, PathBuf)> {
+    let instance = match instance {
+        Some(name) => {
+            check_instance_name(name).map_err(usage)?;
+            name.clone()
+        }
+        None => launcher::fresh_instance(),
+    };
+    let out = out.unwrap_or_else(|| default_out(&config));
+    if config.run.mode != Mode::Inprocess && config.controller.checkpoint_file.is_empty() {
+        // A restarted controller finds what the one before it learned.
+        config.controller.checkpoint_file = std::path::absolute(out.join("theta.checkpoint"))
+            .unwrap_or_else(|_| out.join("theta.checkpoint"))
+            .display()
+            .to_string();
+    }
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
+    std::fs::write(out.join("config.toml"), config.to_toml())
+        .with_context(|| format!("cannot write {}", out.join("config.toml").display()))?;
+    Ok((config, instance, out))
+}
+
+fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
+    let config = run_config(&args)?;
+    let (config, instance, out) = prepare_run(
+        config,
+        args.instance.as_ref(),
+        args.out.clone(),
+        default_out_dir,
+    )?;
+    let signals = Signals::install()?;
+    let stop = Arc::clone(&signals.stop);
+
+    tracing::info!(
+        profile = %config.profile,
+        scenario = config.run.scenario.name(),
+        controller = config.controller.kind.name(),
+        mode = config.run.mode.name(),
+        duration_s = config.run.duration_s,
+        instance = %instance,
+        out = %out.display(),
+        "running"
+    );
+    let (rows, timing, faults, fallen_at, interrupted, failure) =
+        if config.run.mode == Mode::Inprocess {
+            let o = run_inprocess(&config, &stop)?;
+            (
+                o.rows,
+                Timing::default(),
+                o.faults,
+                o.fallen_at,
+                o.interrupted,
+                None,
+            )
+        } else {
+            let o = launcher::run_two_process(
+                &config,
+                &out.join("config.toml"),
+                &out,
+                &instance,
+                args.log_level.as_deref(),
+                &launcher::LaunchOptions::default(),
+                &stop,
+            )?;
+            (
+                o.rows,
+                o.timing,
+                o.faults,
+                o.fallen_at,
+                o.interrupted,
+                o.failure,
+            )
+        };
+    write_telemetry_csv(&out.join("telemetry.csv"), &rows)
+        .with_context(|| format!("cannot write {}", out.join("telemetry.csv").display()))?;
+    let report = Report::new(&config, &rows, timing, faults, interrupted);
+    report
+        .write(&out.join("report.json"))
+        .with_context(|| format!("cannot write {}", out.join("report.json").display()))?;
+    afsmc_launcher::report_md::write_run_outputs(&out, &config, &report, &rows);
+    print!("{}", summary(&report));
+    println!("  written to {}", out.display());
+
+    if interrupted {
+        return Ok(signals.exit_code());
+    }
+    if let Some(why) = failure {
+        eprintln!("afsmc: the run failed: {why} (see {})", out.display());
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(k) = fallen_at {
+        eprintln!(
+            "afsmc: the pendulum fell at tick {k} (t = {} s): |x1| passed limits.fallen-angle-rad = {} rad",
+            afsmc_common::time::tick_time_s(k, config.timing.period_ns),
+            config.limits.fallen_angle_rad
+        );
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `afsmc soak`: the realtime loop for the duration, then soak.json and soak.md.
+fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
+    let mut config = load_config(args.config.as_deref(), None)?;
+    config.run.mode = Mode::Realtime;
+    config.run.duration_s = afsmc_common::time::parse_duration_s(&args.duration)
+        .map_err(|e| usage(format!("--duration: {e}")))?;
+    config.validate().map_err(usage)?;
+    let (config, instance, out) =
+        prepare_run(config, args.instance.as_ref(), args.out.clone(), |c| {
+            default_out_dir(c).with_file_name(format!(
+                "{}-soak",
+                default_out_dir(c)
+                    .file_name()
+                    .and_then(|n| n.to_str())
+                    .unwrap_or("run")
+                    .split('-')
+                    .next()
+                    .unwrap_or("run")
+            ))
+        })?;
+    let signals = Signals::install()?;
+    tracing::info!(duration_s = config.run.duration_s, load_threads = args.load, instance = %instance, out = %out.display(), "soak running");
+    let options = launcher::LaunchOptions {
+        keep_rows: false,
+        load_threads: args.load,
+    };
+    let outcome = launcher::run_two_process(
+        &config,
+        &out.join("config.toml"),
+        &out,
+        &instance,
+        args.log_level.as_deref(),
+        &options,
+        &signals.stop,
+    )?;
+    let report = Report::new(
+        &config,
+        &[],
+        outcome.timing.clone(),
+        outcome.faults.clone(),
+        outcome.interrupted,
+    );
+    let environment = soak_report_mod::Environment::probe(
+        &config,
+        args.load,
+        &[&out.join("plant.log"), &out.join("controller.log")],
+    );
+    let soak_report = soak_report_mod::SoakReport::new(&config, report, &outcome, environment);
+    soak_report
+        .write_json(&out.join("soak.json"))
+        .with_context(|| format!("cannot write {}", out.join("soak.json").display()))?;
+    let command = format!(
+        "afsmc soak --duration {} --load {}",
+        args.duration, args.load
+    );
+    let mut markdown = soak_report.markdown(&command);
+    let series = afsmc_launcher::plots::SoakSeries::new(&config, &soak_report);
+    match afsmc_launcher::plots::write_soak_plots(&out, &series) {
+        Ok(figures) => markdown.push_str(&format!(
+            "\n{}",
+            afsmc_launcher::report_md::figures_section(&figures)
+        )),
+        Err(e) => tracing::warn!("no soak plots: {e}"),
+    }
+    std::fs::write(out.join("soak.md"), &markdown)
+        .with_context(|| format!("cannot write {}", out.join("soak.md").display()))?;
+    print!("{markdown}");
+    println!("\nwritten to {}", out.display());
+    if outcome.interrupted {
+        return Ok(signals.exit_code());
+    }
+    if let Some(why) = outcome.failure {
+        eprintln!("afsmc: the soak failed: {why} (see {})", out.display());
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(k) = outcome.fallen_at {
+        eprintln!(
+            "afsmc: the soak ended early: the pendulum fell at tick {k} (t = {} s)",
+            afsmc_common::time::tick_time_s(k, config.timing.period_ns)
+        );
+        return Ok(ExitCode::from(1));
+    }
+    Ok(if soak_report.pass {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// `afsmc tune`: the search, progress on stderr, the profile to `--out`, the tables to stdout.
+fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
+    let base = load_config(args.config.as_deref(), args.profile.as_deref())?;
+    base.validate().map_err(usage)?;
+    let options = tune::TuneOptions {
+        base,
+        scenarios: args.scenarios.clone(),
+        parameters: args.params.clone(),
+        budget: args.budget,
+        seed: args.seed,
+        step_decades: args.step,
+    };
+    let started = std::time::Instant::now();
+    let mut progress = |p: &tune::Progress| {
+        if p.improved || p.evaluation.is_multiple_of(10) || p.evaluation == p.budget {
+            let values: Vec<String> = p
+                .parameters
+                .iter()
+                .zip(&p.best.values)
+                .map(|(name, v)| format!("{name}={v}"))
+                .collect();
+            eprintln!(
+                "tune: {:>4}/{} run {} ({}) · {:6.1} s · J {:.4e} · best {:.4e}{} · {}",
+                p.evaluation,
+                p.budget,
+                p.run,
+                if p.exploring { "explore" } else { "refine" },
+                started.elapsed().as_secs_f64(),
+                p.current.cost,
+                p.best.cost,
+                if p.improved { " (new)" } else { "" },
+                values.join(" ")
+            );
+        }
+    };
+    let result = tune::tune(&options, &mut progress).map_err(|e| match e {
+        tune::TuneError::Optimiser(_) | tune::TuneError::Toml(_) => anyhow::Error::from(e),
+        other => usage(other),
+    })?;
+    let command: Vec<String> = std::iter::once("afsmc".to_string())
+        .chain(std::env::args().skip(1).map(|a| {
+            if a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_=.,/:".contains(c))
+            {
+                a
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        }))
+        .collect();
+    let text = tune::profile_toml(&result, &command.join(" "))?;
+    std::fs::write(&args.out, text)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    print!("{}", tune::before_after_table(&result));
+    println!();
+    print!("{}", tune::pareto_table(&result, 12));
+    println!(
+        "{} evaluations in {:.1} s · written to {}",
+        result.evaluations.len(),
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `afsmc compare`: the overlay figure to `--out`, the table to stdout.
+fn compare_command(args: CompareArgs) -> anyhow::Result<ExitCode> {
+    use afsmc_launcher::compare::{self, CompareError};
+    let table = compare::compare(&args.runs, &args.out).map_err(|e| match e {
+        CompareError::Plot(_) => anyhow::Error::from(e),
+        other => usage(other),
+    })?;
+    print!("{table}");
+    println!("overlay written to {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `afsmc watch`: exit 1 when the instance is not there (said on stderr).
+fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
+    use afsmc_launcher::watch::{self, WatchOptions};
+    check_instance_name(&args.instance).map_err(usage)?;
+    if !(args.window > 0.0) || !(args.refresh > 0.0) {
+        return Err(usage("--window and --refresh must be positive"));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .context("cannot install the signal handler")?;
+    }
+    let options = WatchOptions {
+        instance: args.instance.clone(),
+        window_s: args.window,
+        refresh_hz: args.refresh,
+        exit_when_ended: args.exit_when_ended,
+    };
+    let state = watch::watch(&options, &stop)?;
+    println!(
+        "afsmc watch: instance {}: {} plant rows and {} controller rows seen, {} deadline misses, {} safe-state entries{}",
+        args.instance,
+        state.plant_rows,
+        state.controller_rows,
+        state.deadline_misses(),
+        state.safe_state_entries(),
+        state
+            .ended
+            .as_deref()
+            .map_or_else(String::new, |why| format!("; ended: {why}"))
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,80 @@
+//! The closed loop in one process, without IPC: the pure simulation that lockstep runs
+//! over IPC must reproduce bit for bit. The tick itself is `afsmc_model::tick`, the same
+//! code `plant-sim` and the controller daemon run; this module only records it.
+
+use std::sync::atomic::AtomicBool;
+
+use afsmc_config::Config;
+use afsmc_controller::law::{control_tick, AnyController, BuildError};
+use afsmc_model::{closed_loop, ControlTick, LoopEnd};
+
+use crate::record::{event_kind, ControllerColumns, Faults, Row};
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub rows: Vec<Row>,
+    pub faults: Faults,
+    /// The tick at which |x1| passed the fallen-pendulum limit.
+    pub fallen_at: Option<u64>,
+    /// Stopped early by a signal.
+    pub interrupted: bool,
+}
+
+/// Runs controller and plant in this process for the configured duration.
+pub fn run_inprocess(config: &Config, stop: &AtomicBool) -> Result<Outcome, BuildError> {
+    let mut control = control_tick(config)?;
+    let mut plant = config.plant_tick();
+    let ticks = plant.last_tick();
+    let mut rows = Vec::with_capacity(ticks as usize + 1);
+    let mut faults = Faults::default();
+    let end = closed_loop(&mut plant, &mut control, stop, |sample, answer, settled| {
+        let xd = config.reference.at(sample.t).xd;
+        let row = Row {
+            epoch: 0,
+            k: sample.k,
+            t: sample.t,
+            x1: sample.x[0],
+            x2: sample.x[1],
+            xd,
+            e: xd - sample.x[0],
+            controller: answer.map(|o| ControllerColumns {
+                s: o.s,
+                u: o.u,
+                f_hat: o.f_hat,
+                g_hat: o.g_hat,
+                h_hat: o.h_hat,
+            }),
+            u_applied: settled.applied.u,
+            f: sample.f,
+            g: sample.g,
+            flags: ControlTick::<AnyController>::flags_of(answer) | settled.flags,
+        };
+        faults.count_row(&row);
+        rows.push(row);
+        if settled.fallen {
+            faults.event(
+                sample.k,
+                event_kind::FALLEN,
+                format!(
+                    "|x1| = {} rad is beyond limits.fallen-angle-rad",
+                    sample.x[0].abs()
+                ),
+            );
+        }
+    });
+    let (fallen_at, interrupted) = match end {
+        LoopEnd::Completed => (None, false),
+        LoopEnd::Fallen(k) => (Some(k), false),
+        LoopEnd::Interrupted(k) => {
+            faults.event(k, event_kind::INTERRUPTED, "stopped by a signal");
+            (None, true)
+        }
+    };
+    Ok(Outcome {
+        rows,
+        faults,
+        fallen_at,
+        interrupted,
+    })
+}

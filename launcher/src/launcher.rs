@@ -1,0 +1,917 @@
+//! The two-process run: starts `afsmc-controller` and `plant-sim` as children on a fresh
+//! instance, supervises them, drains both telemetry streams on its own schedule (it is not
+//! woken per tick, so it does not slow lockstep), and joins them by (epoch, seq) into rows.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::os::unix::process::ExitStatusExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use afsmc_common::flags;
+use afsmc_common::iox::{self, IpcError};
+use afsmc_common::services::ObserverPort;
+use afsmc_common::time::{tick_count, tick_time_s};
+use afsmc_common::wire::{
+    ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
+};
+use afsmc_config::Config;
+use afsmc_config::PlantKind;
+use iceoryx2::prelude::PortFactory as _;
+
+use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing};
+use crate::timing::{run_probe, LoopTiming, Probe};
+
+/// Why a two-process run could not be carried out.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// A daemon's executable is not where the launcher looks.
+    #[error(
+        "cannot find `{name}` next to this program (looked for {path}); build the whole workspace \
+         first: cargo build --release --workspace"
+    )]
+    MissingBinary { name: &'static str, path: String },
+    #[error("cannot start {name}: {source}")]
+    Spawn {
+        name: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The plant command of the configuration could not be started.
+    #[error("cannot start the plant command {argv:?} (plant.command, from {cwd}): {source}")]
+    PlantCommand {
+        argv: Vec<String>,
+        cwd: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// No plant appeared on the instance's services (`plant.kind = "external"`).
+    #[error(
+        "no plant appeared on {service:?} within {waited_ms} ms (plant.kind = \"external\", \
+         plant.external-timeout-ms); start it with --config {config} --instance {instance}"
+    )]
+    NoExternalPlant {
+        service: String,
+        waited_ms: u64,
+        config: String,
+        instance: String,
+    },
+    #[error("cannot create the log file {path}: {source}")]
+    Log {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// How the launcher runs the two processes.
+#[derive(Clone, Copy, Debug)]
+pub struct LaunchOptions {
+    /// Keep every row for telemetry.csv and the tracking metrics (off for long soaks,
+    /// where only the histograms are kept).
+    pub keep_rows: bool,
+    /// Busy threads the launcher runs as load while the loop runs.
+    pub load_threads: usize,
+}
+
+impl Default for LaunchOptions {
+    fn default() -> Self {
+        Self {
+            keep_rows: true,
+            load_threads: 0,
+        }
+    }
+}
+
+/// Telemetry as it is drained: rows (if kept), histograms, status messages.
+struct Collected {
+    keep_rows: bool,
+    plant_rows: Vec<PlantTelemetry>,
+    controller_rows: Vec<ControllerTelemetry>,
+    board: StatusBoard,
+    timing: LoopTiming,
+    last: Option<(u64, u64)>,
+    /// Plant rows missing (gaps in seq within an epoch, or an epoch not starting at 0).
+    lost_rows: u64,
+    /// The first tick the plant flagged the pendulum fallen.
+    fallen_at: Option<u64>,
+    /// Counts and events, when no rows are kept.
+    faults: Faults,
+}
+
+impl Collected {
+    fn add_plant(&mut self, p: &PlantTelemetry) {
+        match self.last {
+            Some((e, s)) if e == p.epoch && p.seq > s + 1 => self.lost_rows += p.seq - s - 1,
+            Some((e, _)) if e != p.epoch => self.lost_rows += p.seq,
+            None => self.lost_rows += p.seq,
+            _ => {}
+        }
+        self.last = Some((p.epoch, p.seq));
+        if p.flags & flags::FALLEN != 0 && self.fallen_at.is_none() {
+            self.fallen_at = Some(p.seq);
+        }
+        self.timing.add_plant(p);
+        if self.keep_rows {
+            self.plant_rows.push(*p);
+        } else {
+            // No rows kept (a soak): count and name the events as they come.
+            self.faults
+                .count_flags(p.seq, p.flags, p.x1_rad, p.x2_rad_s);
+            self.faults.plant_events(p.seq, p.flags);
+        }
+    }
+
+    fn add_controller(&mut self, c: &ControllerTelemetry) {
+        self.timing.add_controller(c);
+        if self.keep_rows {
+            self.controller_rows.push(*c);
+        } else {
+            self.faults
+                .count_flags(c.seq, c.flags, c.x1_rad, c.x2_rad_s);
+        }
+    }
+}
+
+/// What a two-process run produced.
+#[derive(Debug)]
+pub struct LaunchOutcome {
+    pub rows: Vec<Row>,
+    pub timing: Timing,
+    /// The loop's histograms, for the soak report.
+    pub loop_timing: LoopTiming,
+    /// The timer probe's, in realtime.
+    pub probe: Option<Probe>,
+    pub faults: Faults,
+    pub fallen_at: Option<u64>,
+    pub interrupted: bool,
+    /// A child ended in a way that fails the run, said in words.
+    pub failure: Option<String>,
+}
+
+/// Where the daemons' executables are: next to the running program.
+pub fn binary_path(name: &'static str) -> Result<PathBuf, LaunchError> {
+    let here = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf));
+    let candidates = here
+        .iter()
+        .flat_map(|dir| [dir.join(name), dir.join("..").join(name)])
+        .collect::<Vec<_>>();
+    candidates
+        .iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .ok_or_else(|| LaunchError::MissingBinary {
+            name,
+            path: candidates
+                .first()
+                .map_or_else(|| name.to_string(), |p| p.display().to_string()),
+        })
+}
+
+/// A fresh instance name for one run.
+pub fn fresh_instance() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!("run-{}-{nanos:09}", std::process::id())
+}
+
+/// A plant the launcher did not start (`plant.kind = "external"`): it knows it only by
+/// what it publishes, and it never signals it.
+struct External {
+    /// Silent for longer than this (plant.external-timeout-ms): gone.
+    timeout: Duration,
+    /// The newest (epoch, seq) seen, and when it changed.
+    seen: (Option<(u64, u64)>, Instant),
+    /// Its pid can be checked in /proc (false for a plant in another pid namespace).
+    pid_visible: bool,
+    /// Its pid was gone at the last look (confirmed at the next, after one more drain).
+    vanished: bool,
+    /// Ok after its final status; Err(why) when it went without one.
+    gone: Option<Result<(), String>>,
+}
+
+/// A child process, or an external plant: after start-up the launcher treats both alike.
+struct Supervised {
+    name: &'static str,
+    /// None for an external plant.
+    child: Option<Child>,
+    external: Option<External>,
+    /// The process id (an external plant's, from its status messages; 0 until one came).
+    pid: u32,
+    exit: Option<std::process::ExitStatus>,
+    signalled_by_us: bool,
+    /// Its death is already in the report.
+    recorded: bool,
+}
+
+/// True while `pid` is a process that has not exited.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit(')')
+            .next()
+            .is_some_and(|s| !s.starts_with(" Z"))
+    })
+}
+
+impl Supervised {
+    fn external(timeout: Duration) -> Self {
+        Self {
+            name: "plant",
+            child: None,
+            external: Some(External {
+                timeout,
+                seen: (None, Instant::now()),
+                pid_visible: false,
+                vanished: false,
+                gone: None,
+            }),
+            pid: 0,
+            exit: None,
+            signalled_by_us: false,
+            recorded: false,
+        }
+    }
+
+    /// An external plant: follows its epoch's status and liveness (no-op for a child).
+    fn watch(&mut self, last: Option<(u64, u64)>, plants: &HashMap<u32, PlantStatus>) {
+        let Some(x) = self.external.as_mut().filter(|x| x.gone.is_none()) else {
+            return;
+        };
+        if last != x.seen.0 {
+            x.seen = (last, Instant::now());
+        }
+        let status = last.and_then(|(epoch, _)| plants.values().find(|s| s.epoch == epoch));
+        if let Some(s) = status {
+            if s.final_status == 1 {
+                x.gone = Some(Ok(()));
+                return;
+            }
+            if self.pid != s.pid {
+                self.pid = s.pid;
+                x.pid_visible = alive(s.pid);
+                x.vanished = false;
+            } else if x.pid_visible && !alive(s.pid) {
+                if x.vanished {
+                    x.gone = Some(Err(format!(
+                        "the external plant (pid {}) ended without a final status",
+                        s.pid
+                    )));
+                }
+                x.vanished = true;
+            }
+        }
+        if x.gone.is_none() && x.seen.1.elapsed() > x.timeout {
+            x.gone = Some(Err(format!(
+                "the external plant published nothing for {} ms (plant.external-timeout-ms)",
+                x.timeout.as_millis()
+            )));
+        }
+    }
+
+    fn poll(&mut self) -> bool {
+        if let Some(child) = self.child.as_mut() {
+            if self.exit.is_none() {
+                if let Ok(Some(status)) = child.try_wait() {
+                    self.exit = Some(status);
+                }
+            }
+        }
+        self.ended()
+    }
+
+    /// It exited, or (external) it went.
+    fn ended(&self) -> bool {
+        self.exit.is_some() || self.external.as_ref().is_some_and(|x| x.gone.is_some())
+    }
+
+    /// It ended as a finished run does: exit status 0, or (external) its final status.
+    fn succeeded(&self) -> bool {
+        self.exit.is_some_and(|s| s.success())
+            || self
+                .external
+                .as_ref()
+                .is_some_and(|x| matches!(x.gone, Some(Ok(()))))
+    }
+
+    fn terminate(&mut self) {
+        if !self.poll() && self.child.is_some() {
+            self.signalled_by_us = true;
+            // SAFETY: kill(2) on our own child's pid with SIGTERM.
+            unsafe { libc::kill(self.pid as i32, libc::SIGTERM) };
+        }
+    }
+
+    /// Waits up to `grace` for the exit, then kills (a child; an external plant is not ours).
+    fn reap(&mut self, grace: Duration) {
+        if self.child.is_none() {
+            return;
+        }
+        let start = Instant::now();
+        while !self.poll() && start.elapsed() < grace {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        if let Some(child) = self.child.as_mut().filter(|_| self.exit.is_none()) {
+            self.signalled_by_us = true;
+            let _ = child.kill();
+            self.exit = child.wait().ok();
+        }
+    }
+
+    fn record(&self, at_tick: Option<u64>) -> ChildExit {
+        ChildExit {
+            process: self.name,
+            pid: self.pid,
+            code: self.exit.and_then(|s| s.code()),
+            signal: self.exit.and_then(|s| s.signal()),
+            at_tick,
+        }
+    }
+
+    /// The end in words, if it fails the run.
+    fn failure(&self) -> Option<String> {
+        if let Some(Some(Err(why))) = self.external.as_ref().map(|x| &x.gone) {
+            return Some(why.clone());
+        }
+        let status = self.exit?;
+        if status.success()
+            || (self.signalled_by_us
+                && matches!(status.signal(), Some(libc::SIGTERM | libc::SIGKILL)))
+        {
+            return None;
+        }
+        Some(match (status.code(), status.signal()) {
+            (Some(code), _) => format!("{} exited with status {code}", self.name),
+            (None, Some(sig)) => format!("{} was killed by signal {sig}", self.name),
+            _ => format!("{} ended: {status}", self.name),
+        })
+    }
+}
+
+/// What the launcher starts: one of the workspace's daemons, or `plant.command`.
+enum Program {
+    Daemon(PathBuf),
+    Command(Vec<String>),
+}
+
+fn spawn(
+    name: &'static str,
+    program: &Program,
+    config_path: &Path,
+    instance: &str,
+    log_path: &Path,
+    log_level: Option<&str>,
+) -> Result<Supervised, LaunchError> {
+    let log = File::create(log_path).map_err(|source| LaunchError::Log {
+        path: log_path.display().to_string(),
+        source,
+    })?;
+    let log_err = log.try_clone().map_err(|source| LaunchError::Log {
+        path: log_path.display().to_string(),
+        source,
+    })?;
+    let mut command = match program {
+        Program::Daemon(binary) => Command::new(binary),
+        Program::Command(argv) => {
+            tracing::info!("starting the plant command {argv:?} (plant.command)");
+            let mut c = Command::new(&argv[0]);
+            c.args(&argv[1..]);
+            c
+        }
+    };
+    command
+        .arg("--config")
+        .arg(config_path)
+        .arg("--instance")
+        .arg(instance)
+        .env("AFSMC_CONFIG", config_path)
+        .env("AFSMC_INSTANCE", instance)
+        .env("NO_COLOR", "1")
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(log_err);
+    match (log_level, program) {
+        (Some(level), Program::Daemon(_)) => {
+            command.arg("--log-level").arg(level);
+        }
+        // A plant command gets only what docs/cli.md promises on its command line.
+        (Some(level), Program::Command(_)) => {
+            command.env("AFSMC_LOG_LEVEL", level);
+        }
+        (None, _) => {}
+    }
+    let child = command.spawn().map_err(|source| match program {
+        Program::Daemon(_) => LaunchError::Spawn { name, source },
+        Program::Command(argv) => LaunchError::PlantCommand {
+            argv: argv.clone(),
+            cwd: std::env::current_dir().map_or_else(|_| "?".into(), |d| d.display().to_string()),
+            source,
+        },
+    })?;
+    Ok(Supervised {
+        name,
+        pid: child.id(),
+        child: Some(child),
+        external: None,
+        exit: None,
+        signalled_by_us: false,
+        recorded: false,
+    })
+}
+
+/// `plant.kind = "external"`: starts nothing and waits until a plant publishes on the
+/// instance's plant telemetry (a plant opens its ports before its start-up handshake).
+/// Stopped by a signal, it returns at once and the run ends as interrupted.
+fn wait_for_external_plant(
+    publishers: impl Fn() -> usize,
+    config: &Config,
+    config_path: &Path,
+    instance: &str,
+    stop: &AtomicBool,
+) -> Result<Supervised, LaunchError> {
+    let service = ServiceNames::new(instance).plant_telemetry;
+    let timeout = Duration::from_millis(config.plant.external_timeout_ms);
+    tracing::info!(
+        "plant.kind = \"external\": waiting up to {} ms for a plant on {service}; start it \
+         with --config {} --instance {instance}",
+        timeout.as_millis(),
+        config_path.display()
+    );
+    let start = Instant::now();
+    while publishers() == 0 && !stop.load(Ordering::Relaxed) {
+        if start.elapsed() >= timeout {
+            return Err(LaunchError::NoExternalPlant {
+                service,
+                waited_ms: start.elapsed().as_millis() as u64,
+                config: config_path.display().to_string(),
+                instance: instance.into(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tracing::info!("a plant appeared on {service}");
+    Ok(Supervised::external(timeout))
+}
+
+/// The children's latest status messages, one per process (a restart is another pid).
+#[derive(Debug, Default)]
+struct StatusBoard {
+    controller: HashMap<u32, ControllerStatus>,
+    plant: HashMap<u32, PlantStatus>,
+}
+
+impl StatusBoard {
+    fn controller_sum(&self, f: impl Fn(&ControllerStatus) -> u64) -> u64 {
+        self.controller.values().map(f).sum()
+    }
+    fn plant_sum(&self, f: impl Fn(&PlantStatus) -> u64) -> u64 {
+        self.plant.values().map(f).sum()
+    }
+}
+
+/// This host's end of the cross-host bridge (`bridge.start`, docs/distributed.md): started
+/// before the controller, so the plant behind the other host's bridge finds it; stopped
+/// (SIGTERM, then SIGKILL) when the run ends, however it ends.
+struct BridgeChild(Supervised);
+
+impl BridgeChild {
+    fn start(
+        config: &Config,
+        config_path: &Path,
+        instance: &str,
+        log_path: &Path,
+        log_level: Option<&str>,
+    ) -> Result<Self, LaunchError> {
+        let binary = binary_path("afsmc-bridge")?;
+        let log = File::create(log_path).map_err(|source| LaunchError::Log {
+            path: log_path.display().to_string(),
+            source,
+        })?;
+        let log_err = log.try_clone().map_err(|source| LaunchError::Log {
+            path: log_path.display().to_string(),
+            source,
+        })?;
+        let mut command = Command::new(binary);
+        command
+            .args(["run", "--side", "controller", "--config"])
+            .arg(config_path)
+            .arg("--instance")
+            .arg(instance)
+            .env("NO_COLOR", "1")
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(log_err);
+        if let Some(level) = log_level {
+            command.arg("--log-level").arg(level);
+        }
+        let child = command.spawn().map_err(|source| LaunchError::Spawn {
+            name: "afsmc-bridge",
+            source,
+        })?;
+        tracing::info!(
+            "started this host's bridge (pid {}), link {:?}, listening on {:?}, connecting to {:?}",
+            child.id(),
+            if config.bridge.link.is_empty() {
+                instance
+            } else {
+                config.bridge.link.as_str()
+            },
+            config.bridge.listen,
+            config.bridge.connect
+        );
+        Ok(Self(Supervised {
+            name: "bridge",
+            pid: child.id(),
+            child: Some(child),
+            external: None,
+            exit: None,
+            signalled_by_us: false,
+            recorded: false,
+        }))
+    }
+
+    /// Why the bridge ended before the run did, if it did.
+    fn failure(&mut self) -> Option<String> {
+        self.0.poll();
+        self.0.failure()
+    }
+}
+
+impl Drop for BridgeChild {
+    fn drop(&mut self) {
+        self.0.terminate();
+        self.0.reap(Duration::from_secs(3));
+    }
+}
+
+/// Runs the configured duration with both daemons as child processes.
+pub fn run_two_process(
+    config: &Config,
+    config_path: &Path,
+    out: &Path,
+    instance: &str,
+    log_level: Option<&str>,
+    options: &LaunchOptions,
+    stop: &AtomicBool,
+) -> Result<LaunchOutcome, LaunchError> {
+    let controller_bin = Program::Daemon(binary_path("afsmc-controller")?);
+    // The one place the plant's kind matters; from start-up on, all three are supervised
+    // and reported alike.
+    let plant_program = match config.plant.kind {
+        PlantKind::Sim => Some(Program::Daemon(binary_path("plant-sim")?)),
+        PlantKind::Command => Some(Program::Command(config.plant.command.clone())),
+        PlantKind::External => None,
+    };
+
+    // The launcher's telemetry subscribers exist before the plant starts, so the plant's
+    // start-up handshake finds them.
+    let observer = ObserverPort::open(&format!("launcher-{instance}"), instance)?;
+    let plant_rx = &observer.plant_telemetry;
+    let controller_rx = &observer.controller_telemetry;
+    let controller_status_rx = &observer.controller_status;
+    let plant_status_rx = &observer.plant_status;
+    let plant_service = &observer.services.plant_telemetry;
+
+    let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
+        let (program, log) = match (name, &plant_program) {
+            ("controller", _) => (&controller_bin, "controller.log"),
+            (_, Some(program)) => (program, "plant.log"),
+            (_, None) => {
+                return wait_for_external_plant(
+                    || plant_service.dynamic_config().number_of_publishers(),
+                    config,
+                    config_path,
+                    instance,
+                    stop,
+                )
+            }
+        };
+        spawn(
+            name,
+            program,
+            config_path,
+            instance,
+            &out.join(log),
+            log_level,
+        )
+    };
+    let mut bridge = if config.bridge.start {
+        Some(BridgeChild::start(
+            config,
+            config_path,
+            instance,
+            &out.join("bridge.log"),
+            log_level,
+        )?)
+    } else {
+        None
+    };
+    let mut controller = start_child("controller")?;
+    let mut plant = match start_child("plant") {
+        Ok(p) => p,
+        Err(e) => {
+            controller.terminate();
+            controller.reap(Duration::from_secs(2));
+            return Err(e);
+        }
+    };
+
+    let ticks = tick_count(config.run.duration_s, config.timing.period_ns);
+    let realtime = config.run.mode == afsmc_config::Mode::Realtime;
+    let capacity = if options.keep_rows {
+        ticks as usize + 1
+    } else {
+        0
+    };
+    let mut collected = Collected {
+        keep_rows: options.keep_rows,
+        plant_rows: Vec::with_capacity(capacity),
+        controller_rows: Vec::with_capacity(capacity),
+        board: StatusBoard::default(),
+        timing: LoopTiming::new(realtime, config.timing.period_ns),
+        last: None,
+        lost_rows: 0,
+        fallen_at: None,
+        faults: Faults::default(),
+    };
+    let drain = |c: &mut Collected| {
+        while let Ok(Some(s)) = plant_rx.receive() {
+            c.add_plant(&s);
+        }
+        while let Ok(Some(s)) = controller_rx.receive() {
+            c.add_controller(&s);
+        }
+        while let Ok(Some(s)) = controller_status_rx.receive() {
+            c.board.controller.insert(s.pid, *s);
+        }
+        while let Ok(Some(s)) = plant_status_rx.receive() {
+            c.board.plant.insert(s.pid, *s);
+        }
+    };
+    // The platform baseline: a timer probe on the loop's CPU with its policy, and the
+    // optional busy load of a soak.
+    let probe_stop = std::sync::Arc::new(AtomicBool::new(false));
+    let probe = realtime.then(|| {
+        let (stop, rt, period) = (
+            std::sync::Arc::clone(&probe_stop),
+            config.realtime.clone(),
+            config.timing.period_ns,
+        );
+        std::thread::spawn(move || run_probe(&rt, period, &stop))
+    });
+    let load: Vec<_> = (0..options.load_threads)
+        .map(|_| {
+            let stop = std::sync::Arc::clone(&probe_stop);
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        })
+        .collect();
+
+    let mut faults = Faults::default();
+    let sv = &config.supervision;
+    let mut restarts = [0u32; 2];
+    let started = Instant::now();
+    let mut last_progress = Instant::now();
+    let mut interrupted = false;
+    let mut failure = None;
+    let mut safe_entries_seen = 0;
+    loop {
+        drain(&mut collected);
+        let last_tick = collected.last.map(|(_, seq)| seq);
+        let safe_entries = collected.board.controller_sum(|c| c.safe_state_entries);
+        if safe_entries > safe_entries_seen {
+            safe_entries_seen = safe_entries;
+            faults.event(
+                last_tick.unwrap_or(0),
+                event_kind::SAFE_STATE,
+                "the controller entered its safe state (no state samples within the watchdog)",
+            );
+        }
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        // A child that ended: the plant finishing is the end of the run; anything else is
+        // a death, which stops the run or, if configured, restarts the child.
+        let mut died = None;
+        plant.watch(collected.last, &collected.board.plant);
+        if plant.poll() {
+            if plant.succeeded() {
+                break;
+            }
+            died = Some(0);
+        } else if controller.poll() {
+            died = Some(1);
+        }
+        if let Some(which) = died {
+            let child = if which == 0 {
+                &mut plant
+            } else {
+                &mut controller
+            };
+            let why = child
+                .failure()
+                .unwrap_or_else(|| format!("{} ended early", child.name));
+            tracing::error!("{why}");
+            faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
+            faults.child_exits.push(child.record(last_tick));
+            failure.get_or_insert(why);
+            if !sv.restart || restarts[which] >= sv.max_restarts {
+                child.recorded = true;
+                break;
+            }
+            let backoff = sv
+                .restart_backoff_ms
+                .saturating_mul(1 << restarts[which].min(16));
+            restarts[which] += 1;
+            iox::remove_dead_nodes();
+            let wait_until = Instant::now() + Duration::from_millis(backoff);
+            while Instant::now() < wait_until && !stop.load(Ordering::Relaxed) {
+                drain(&mut collected);
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            let name = child.name;
+            tracing::info!(
+                "restarting the {name} (restart {} of at most {})",
+                restarts[which],
+                sv.max_restarts
+            );
+            *child = start_child(name)?;
+            continue;
+        }
+        if last_progress.elapsed() >= Duration::from_secs(5) {
+            last_progress = Instant::now();
+            let done = last_tick.unwrap_or(0);
+            tracing::info!(
+                "tick {done} of {ticks} (t = {:.1} s of {} s), {:.0} s elapsed, {} deadline misses",
+                tick_time_s(done, config.timing.period_ns),
+                config.run.duration_s,
+                started.elapsed().as_secs_f64(),
+                collected.board.plant_sum(|p| p.deadline_misses)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Stop whoever is left, then collect everything they published.
+    plant.terminate();
+    plant.reap(Duration::from_secs(3));
+    drain(&mut collected);
+    controller.terminate();
+    controller.reap(Duration::from_secs(3));
+    drain(&mut collected);
+    if let Some(why) = bridge.as_mut().and_then(BridgeChild::failure) {
+        let at = collected.last.map_or(0, |(_, seq)| seq);
+        faults.event(at, event_kind::CHILD_EXIT, why.clone());
+        failure.get_or_insert(why);
+    }
+    drop(observer);
+    iox::remove_dead_nodes();
+
+    let last_tick = collected.last.map(|(_, seq)| seq);
+    for child in [&plant, &controller] {
+        if child.ended() && !child.recorded {
+            if let Some(why) = child.failure() {
+                faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
+                failure.get_or_insert(why);
+            }
+            faults.child_exits.push(child.record(last_tick));
+        }
+    }
+    if interrupted {
+        faults.event(
+            last_tick.unwrap_or(0),
+            event_kind::INTERRUPTED,
+            "stopped by a signal",
+        );
+    }
+
+    probe_stop.store(true, Ordering::Relaxed);
+    let probe = probe.and_then(|t| t.join().ok());
+    for t in load {
+        let _ = t.join();
+    }
+    let Collected {
+        plant_rows,
+        controller_rows,
+        timing: loop_timing,
+        lost_rows,
+        fallen_at: fallen_in_telemetry,
+        faults: streamed_faults,
+        ..
+    } = collected;
+    let rows = join(config, &plant_rows, &controller_rows);
+    let mut fallen_at = None;
+    for row in &rows {
+        faults.count_row(row);
+        if row.flags & flags::FALLEN != 0 && fallen_at.is_none() {
+            fallen_at = Some(row.k);
+            faults.event(
+                row.k,
+                event_kind::FALLEN,
+                format!(
+                    "|x1| = {} rad is beyond limits.fallen-angle-rad",
+                    row.x1.abs()
+                ),
+            );
+        }
+        faults.plant_events(row.k, row.flags);
+    }
+    faults.merge(streamed_faults);
+    if fallen_at.is_none() {
+        if let Some(k) = fallen_in_telemetry {
+            fallen_at = Some(k);
+            faults.event(k, event_kind::FALLEN, "|x1| passed limits.fallen-angle-rad");
+        }
+    }
+    faults.safe_state_entries = collected.board.controller_sum(|c| c.safe_state_entries);
+    let mut timing = loop_timing.timing(probe.as_ref().map(|p| &p.lateness));
+    timing.lost_telemetry_rows = lost_rows;
+    timing.lost_samples = collected.board.controller_sum(|c| c.lost);
+    timing.duplicate_samples = collected.board.controller_sum(|c| c.duplicates)
+        + collected.board.plant_sum(|p| p.duplicate_controls);
+    timing.out_of_order_samples = collected.board.controller_sum(|c| c.out_of_order)
+        + collected.board.plant_sum(|p| p.late_controls);
+    let recorded_rows = collected.board.controller_sum(|c| c.answered + c.rejected);
+    if recorded_rows > 0 {
+        timing.recording = Some(RecordingCost {
+            rows: recorded_rows,
+            telemetry_publish_mean_ns: collected
+                .board
+                .controller_sum(|c| c.telemetry_publish_ns_total)
+                as f64
+                / recorded_rows as f64,
+            telemetry_publish_max_ns: collected
+                .board
+                .controller
+                .values()
+                .map(|c| c.telemetry_publish_ns_max)
+                .max()
+                .unwrap_or(0) as f64,
+            compute_mean_ns: timing.compute_ns.as_ref().map(|c| c.mean),
+        });
+    }
+    Ok(LaunchOutcome {
+        rows,
+        timing,
+        loop_timing,
+        probe,
+        faults,
+        fallen_at,
+        interrupted,
+        failure,
+    })
+}
+
+/// Joins the plant's and the controller's telemetry by (epoch, seq); plant epochs are
+/// numbered 0, 1, … in the order they appear.
+fn join(config: &Config, plant: &[PlantTelemetry], controller: &[ControllerTelemetry]) -> Vec<Row> {
+    let by_key: HashMap<(u64, u64), &ControllerTelemetry> =
+        controller.iter().map(|c| ((c.epoch, c.seq), c)).collect();
+    let mut epochs: Vec<u64> = Vec::new();
+    let mut rows = Vec::with_capacity(plant.len());
+    for p in plant {
+        let index = match epochs.iter().position(|e| *e == p.epoch) {
+            Some(i) => i,
+            None => {
+                epochs.push(p.epoch);
+                epochs.len() - 1
+            }
+        } as u64;
+        let c = by_key.get(&(p.epoch, p.seq));
+        let controller_flags = c.map_or(0, |c| c.flags);
+        let xd = config.reference.at(p.t_s).xd;
+        rows.push(Row {
+            epoch: index,
+            k: p.seq,
+            t: p.t_s,
+            x1: p.x1_rad,
+            x2: p.x2_rad_s,
+            xd,
+            e: xd - p.x1_rad,
+            controller: c.filter(|c| c.flags & flags::REJECTED_STATE == 0).map(|c| {
+                ControllerColumns {
+                    s: c.s,
+                    u: c.u,
+                    f_hat: c.f_hat,
+                    g_hat: c.g_hat,
+                    h_hat: c.h_hat,
+                }
+            }),
+            u_applied: p.u_applied,
+            f: p.f,
+            g: p.g,
+            flags: p.flags | controller_flags,
+        });
+    }
+    rows
+}

@@ -1,0 +1,497 @@
+//! What a run leaves behind: one row per tick, fault counters and events, and the
+//! writers of `telemetry.csv` and `report.json` (docs/report.md).
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+use crate::metrics::{TrackingMetrics, TrackingSamples};
+use afsmc_common::flags;
+use afsmc_config::Config;
+use serde::Serialize;
+
+/// One tick of a run, joined from both sides.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row {
+    pub epoch: u64,
+    pub k: u64,
+    pub t: f64,
+    /// The plant's true state.
+    pub x1: f64,
+    pub x2: f64,
+    pub xd: f64,
+    /// xd − x1 on the true state.
+    pub e: f64,
+    /// The controller's columns; `None` where it did not answer the tick.
+    pub controller: Option<ControllerColumns>,
+    pub u_applied: f64,
+    /// The plant's true f and g.
+    pub f: f64,
+    pub g: f64,
+    pub flags: u32,
+}
+
+/// What the controller computed for a tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControllerColumns {
+    pub s: f64,
+    pub u: f64,
+    pub f_hat: f64,
+    pub g_hat: f64,
+    pub h_hat: f64,
+}
+
+/// The CSV header (docs/report.md).
+pub const CSV_HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags";
+
+impl Row {
+    /// The row as CSV, floats in shortest round-trip form (equal text means equal bits).
+    pub fn write_csv(&self, out: &mut String) {
+        let _ = write!(
+            out,
+            "{},{},{},{},{},{},{},",
+            self.epoch, self.k, self.t, self.x1, self.x2, self.xd, self.e
+        );
+        match &self.controller {
+            Some(c) => {
+                let _ = write!(out, "{},{},", c.s, c.u);
+            }
+            None => out.push_str(",,"),
+        }
+        let _ = write!(out, "{},", self.u_applied);
+        match &self.controller {
+            Some(c) => {
+                let _ = write!(out, "{},{},{},", c.f_hat, c.g_hat, c.h_hat);
+            }
+            None => out.push_str(",,,"),
+        }
+        let _ = writeln!(out, "{},{},{}", self.f, self.g, self.flags);
+    }
+}
+
+/// Writes `telemetry.csv`.
+pub fn write_telemetry_csv(path: &Path, rows: &[Row]) -> std::io::Result<()> {
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(file, "{CSV_HEADER}")?;
+    let mut line = String::with_capacity(256);
+    for row in rows {
+        line.clear();
+        row.write_csv(&mut line);
+        file.write_all(line.as_bytes())?;
+    }
+    file.flush()
+}
+
+/// The kinds of `faults.events` (documented in docs/faults.md).
+pub mod event_kind {
+    pub const FALLEN: &str = "fallen";
+    pub const REJECTED_SAMPLE: &str = "rejected-sample";
+    pub const DEADLINE_MISS: &str = "deadline-miss";
+    pub const CONTROL_REFUSED: &str = "control-refused";
+    pub const NON_FINITE_CONTROL: &str = "non-finite-control";
+    pub const PROJECTION_ACTIVE: &str = "projection-active";
+    pub const SATURATED: &str = "saturated";
+    pub const BASIS_UNDERFLOW: &str = "basis-underflow";
+    pub const SAFE_STATE: &str = "safe-state";
+    pub const CHILD_EXIT: &str = "child-exit";
+    pub const INTERRUPTED: &str = "interrupted";
+    pub const INJECTED_FAULT: &str = "injected-fault";
+}
+
+/// One entry of `faults.events`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Event {
+    pub tick: u64,
+    pub kind: &'static str,
+    pub detail: String,
+}
+
+/// How many events of one kind are listed; the counters hold the totals.
+const EVENTS_PER_KIND: usize = 10;
+
+/// A child process's end, as `faults.child_exits` lists it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ChildExit {
+    pub process: &'static str,
+    pub pid: u32,
+    pub code: Option<i32>,
+    pub signal: Option<i32>,
+    pub at_tick: Option<u64>,
+}
+
+/// `report.json`'s `faults` block.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Faults {
+    pub safe_state_entries: u64,
+    pub rejected_samples: u64,
+    pub projection_active_ticks: u64,
+    pub saturated_ticks: u64,
+    pub basis_underflow_ticks: u64,
+    pub non_finite_controls: u64,
+    pub child_exits: Vec<ChildExit>,
+    pub events: Vec<Event>,
+}
+
+impl Faults {
+    /// Adds an event, keeping the first few of each kind.
+    pub fn event(&mut self, tick: u64, kind: &'static str, detail: impl Into<String>) {
+        if self.events.iter().filter(|e| e.kind == kind).count() < EVENTS_PER_KIND {
+            self.events.push(Event {
+                tick,
+                kind,
+                detail: detail.into(),
+            });
+        }
+    }
+
+    /// Counts what a row's flags say.
+    pub fn count_row(&mut self, row: &Row) {
+        self.count_flags(row.k, row.flags, row.x1, row.x2);
+    }
+
+    /// Counts what one tick's flags say (the plant's and the controller's bits are
+    /// disjoint, so each side's rows can be counted on their own); x1, x2 name a
+    /// rejected state.
+    pub fn count_flags(&mut self, k: u64, f: u32, x1: f64, x2: f64) {
+        if f & flags::PROJECTION != 0 {
+            self.projection_active_ticks += 1;
+            if self.projection_active_ticks == 1 {
+                self.event(
+                    k,
+                    event_kind::PROJECTION_ACTIVE,
+                    "the projection acted on ĝ or θ for the first time",
+                );
+            }
+        }
+        if f & flags::SATURATED != 0 {
+            self.saturated_ticks += 1;
+            if self.saturated_ticks == 1 {
+                self.event(
+                    k,
+                    event_kind::SATURATED,
+                    "u was clipped to ±u-max for the first time",
+                );
+            }
+        }
+        if f & flags::BASIS_UNDERFLOW != 0 {
+            self.basis_underflow_ticks += 1;
+            if self.basis_underflow_ticks == 1 {
+                self.event(
+                    k,
+                    event_kind::BASIS_UNDERFLOW,
+                    "the printed normalisation's sum underflowed (0/0 as printed)",
+                );
+            }
+        }
+        if f & flags::NON_FINITE_CONTROL != 0 {
+            self.non_finite_controls += 1;
+            self.event(
+                k,
+                event_kind::NON_FINITE_CONTROL,
+                "the control law produced a u that is not finite",
+            );
+        }
+        if f & flags::REJECTED_STATE != 0 {
+            self.rejected_samples += 1;
+            self.event(
+                k,
+                event_kind::REJECTED_SAMPLE,
+                format!("state x1 = {x1}, x2 = {x2} rejected"),
+            );
+        }
+        if f & flags::CONTROL_REFUSED != 0 {
+            self.event(
+                k,
+                event_kind::CONTROL_REFUSED,
+                "the plant refused a control that is not finite",
+            );
+        }
+    }
+}
+
+impl Faults {
+    /// The events of one tick's plant flags: a deadline miss, an injected fault.
+    pub fn plant_events(&mut self, k: u64, f: u32) {
+        if f & flags::DEADLINE_MISS != 0 {
+            self.event(
+                k,
+                event_kind::DEADLINE_MISS,
+                "no control by the deadline: fallback applied",
+            );
+        }
+        if f & flags::INJECTED_FAULT != 0 {
+            self.event(
+                k,
+                event_kind::INJECTED_FAULT,
+                "a fault was injected here ([faults])",
+            );
+        }
+    }
+
+    /// Adds what `other` counted, and its events (keeping the first few of each kind).
+    pub fn merge(&mut self, other: Faults) {
+        self.rejected_samples += other.rejected_samples;
+        self.projection_active_ticks += other.projection_active_ticks;
+        self.saturated_ticks += other.saturated_ticks;
+        self.basis_underflow_ticks += other.basis_underflow_ticks;
+        self.non_finite_controls += other.non_finite_controls;
+        self.child_exits.extend(other.child_exits);
+        for e in other.events {
+            self.event(e.tick, e.kind, e.detail);
+        }
+    }
+}
+
+/// Percentile summary of one timing quantity.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Stats {
+    pub count: u64,
+    pub min: f64,
+    pub mean: f64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+/// Loop lateness over probe lateness at three percentiles.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Ratio {
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+}
+
+/// `report.json`'s `timing` block.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Timing {
+    pub tick_lateness_us: Option<Stats>,
+    pub period_error_us: Option<Stats>,
+    pub round_trip_us: Option<Stats>,
+    pub state_age_us: Option<Stats>,
+    pub compute_ns: Option<Stats>,
+    pub probe_lateness_us: Option<Stats>,
+    pub loop_over_probe: Option<Ratio>,
+    pub deadline_misses: u64,
+    pub lost_samples: u64,
+    pub duplicate_samples: u64,
+    pub out_of_order_samples: u64,
+    pub lost_telemetry_rows: u64,
+    pub overruns: u64,
+    pub first_miss_ticks: Vec<u64>,
+    pub worst_miss_tick: Option<u64>,
+    /// What recording costs the loop, measured in the same run (two-process modes).
+    pub recording: Option<RecordingCost>,
+}
+
+/// The cost of recording, from the controller's counters: every tick's telemetry row is
+/// published after its control, so it never lengthens the round trip; this is the time it
+/// takes from the controller's tick, beside the control law's own.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RecordingCost {
+    /// Rows published.
+    pub rows: u64,
+    /// Mean time to publish one telemetry row, ns.
+    pub telemetry_publish_mean_ns: f64,
+    /// The longest, ns.
+    pub telemetry_publish_max_ns: f64,
+    /// The controller's tick without recording: the control law's mean compute time, ns.
+    pub compute_mean_ns: Option<f64>,
+}
+
+/// `report.json`, schema `afsmc-report/1`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub schema: &'static str,
+    pub version: &'static str,
+    pub wire_version: u32,
+    pub seed: u64,
+    pub profile: String,
+    pub scenario: &'static str,
+    pub mode: &'static str,
+    pub controller: &'static str,
+    pub period_ns: u64,
+    pub duration_s: f64,
+    pub ticks: u64,
+    pub interrupted: bool,
+    pub tracking: TrackingMetrics,
+    pub timing: Timing,
+    pub faults: Faults,
+    pub config: serde_json::Value,
+}
+
+/// The version of the wire layout (docs/wire.md).
+pub const WIRE_VERSION: u32 = 1;
+
+impl Report {
+    /// Assembles the report of a run from its rows.
+    pub fn new(
+        config: &Config,
+        rows: &[Row],
+        timing: Timing,
+        faults: Faults,
+        interrupted: bool,
+    ) -> Self {
+        let tracking = tracking_metrics(config, rows);
+        Report {
+            schema: "afsmc-report/1",
+            version: env!("CARGO_PKG_VERSION"),
+            wire_version: WIRE_VERSION,
+            seed: config.run.seed,
+            profile: config.profile.clone(),
+            scenario: config.run.scenario.name(),
+            mode: config.run.mode.name(),
+            controller: config.controller.kind.name(),
+            period_ns: config.timing.period_ns,
+            duration_s: config.run.duration_s,
+            ticks: afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns),
+            interrupted,
+            tracking,
+            timing,
+            faults,
+            config: serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
+        }
+    }
+
+    /// Writes it as pretty JSON.
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(path, text + "\n")
+    }
+}
+
+/// The metrics of docs/control-problem.md over the rows of the run's last plant epoch.
+pub fn tracking_metrics(config: &Config, rows: &[Row]) -> TrackingMetrics {
+    let epoch = rows.last().map(|r| r.epoch).unwrap_or(0);
+    let rows: Vec<&Row> = rows.iter().filter(|r| r.epoch == epoch).collect();
+    let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
+    let u_applied: Vec<f64> = rows.iter().map(|r| r.u_applied).collect();
+    let u: Vec<f64> = rows
+        .iter()
+        .map(|r| r.controller.map_or(f64::NAN, |c| c.u))
+        .collect();
+    let g_hat: Vec<f64> = rows
+        .iter()
+        .map(|r| r.controller.map_or(f64::NAN, |c| c.g_hat))
+        .collect();
+    TrackingMetrics::compute(&TrackingSamples {
+        period_ns: config.timing.period_ns,
+        e: &e,
+        u_applied: &u_applied,
+        u: &u,
+        g_hat: &g_hat,
+    })
+}
+
+/// The paper's Table 1 (ITSE; the horizon is not stated).
+pub const PAPER_TABLE_1: [(&str, f64); 4] = [
+    ("AFSMC (paper)", 0.0004587),
+    ("MRC", 0.00144),
+    ("MRC + type-1 fuzzy", 0.0008619),
+    ("MRC + type-2 fuzzy", 0.0008128),
+];
+
+fn cell(v: Option<f64>) -> String {
+    v.map_or_else(|| "—".to_string(), |v| format!("{v:.6e}"))
+}
+
+/// The summary table printed at the end of a run.
+pub fn summary(report: &Report) -> String {
+    let t = &report.tracking;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "profile {} · scenario {} · controller {} · mode {} · {} ticks of {} ms{}",
+        report.profile,
+        report.scenario,
+        report.controller,
+        report.mode,
+        report.ticks,
+        report.period_ns as f64 / 1e6,
+        if report.interrupted {
+            " · INTERRUPTED"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(s, "  {:<34} {:>14} {:>14}", "tracking", "0-10 s", "0-20 s");
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14} {:>14}",
+        "ITSE  ∫t·e² dt (rad²·s²)",
+        cell(t.itse_10s),
+        cell(t.itse_20s)
+    );
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14} {:>14}",
+        "ISE   ∫e² dt (rad²·s)",
+        cell(t.ise_10s),
+        cell(t.ise_20s)
+    );
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14} {:>14}",
+        "IAE   ∫|e| dt (rad·s)",
+        cell(t.iae_10s),
+        cell(t.iae_20s)
+    );
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14}",
+        "paper's Table 1, AFSMC ITSE",
+        cell(Some(PAPER_TABLE_1[0].1))
+    );
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14}",
+        "max |e| after 2 s (rad)",
+        cell(t.max_abs_e_after_2s)
+    );
+    let _ = writeln!(s, "  {:<34} {:>14}", "min ĝ", cell(t.min_g_hat));
+    let _ = writeln!(s, "  {:<34} {:>14}", "max |u|", cell(t.max_abs_u));
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14}",
+        "u total variation per s",
+        cell(t.u_total_variation_per_s)
+    );
+    let _ = writeln!(
+        s,
+        "  {:<34} {:>14}",
+        "u power share above 50 Hz",
+        cell(t.u_power_share_above_50hz)
+    );
+    let tm = &report.timing;
+    if let Some(rt) = &tm.round_trip_us {
+        let _ = writeln!(
+            s,
+            "  timing (µs)      p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}  (round trip)",
+            rt.p50, rt.p99, rt.p999, rt.max
+        );
+    }
+    if let Some(l) = &tm.tick_lateness_us {
+        let _ = writeln!(
+            s,
+            "                   p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>8.1}  (tick lateness)",
+            l.p50, l.p99, l.p999, l.max
+        );
+    }
+    if let Some(r) = &tm.recording {
+        let _ = writeln!(
+            s,
+            "  recording: {:.0} ns per telemetry row (max {:.0} ns), after the control; control law {} ns",
+            r.telemetry_publish_mean_ns,
+            r.telemetry_publish_max_ns,
+            r.compute_mean_ns.map_or_else(|| "—".to_string(), |c| format!("{c:.0}"))
+        );
+    }
+    let f = &report.faults;
+    let _ = writeln!(
+        s,
+        "  deadline misses {} · lost samples {} · rejected samples {} · safe-state entries {} · projection ticks {} · saturated ticks {}",
+        tm.deadline_misses, tm.lost_samples, f.rejected_samples, f.safe_state_entries, f.projection_active_ticks, f.saturated_ticks
+    );
+    s
+}

@@ -1,0 +1,352 @@
+//! `recording.mcap`: the run as an MCAP file (opens in Foxglove and any MCAP reader).
+//!
+//! Three JSON channels with JSON-schema schemas, one message per tick on each:
+//! `/afsmc/state` (the plant's true state and the reference), `/afsmc/control` (the
+//! controller's u and the u the plant applied) and `/afsmc/telemetry` (s, the estimates,
+//! the true f and g, the flags). Log and publish times are the tick time t in
+//! nanoseconds; after a plant restart (a new epoch, t from 0 again) they carry on from
+//! the previous epoch's last tick, so they never go backwards. The message sequence is k.
+
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Write as _};
+use std::path::Path;
+
+use afsmc_config::Config;
+use serde::Serialize;
+
+use crate::record::Row;
+
+/// The channels' topics, in the order they are created.
+pub const TOPICS: [&str; 3] = ["/afsmc/state", "/afsmc/control", "/afsmc/telemetry"];
+
+/// Why the recording could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The file could not be created.
+    #[error("cannot create {path}: {source}")]
+    Create {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed (I/O while writing, or a record it refused).
+    #[error("cannot write the MCAP file {path}: {source}")]
+    Mcap {
+        path: String,
+        #[source]
+        source: mcap::McapError,
+    },
+    /// A message could not be encoded as JSON.
+    #[error("cannot encode a message as JSON: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// `/afsmc/state`.
+#[derive(Debug, Serialize)]
+struct StateMessage {
+    epoch: u64,
+    k: u64,
+    t: f64,
+    x1: f64,
+    x2: f64,
+    xd: f64,
+    e: f64,
+}
+
+/// `/afsmc/control`. `u` is null where the controller did not answer the tick.
+#[derive(Debug, Serialize)]
+struct ControlMessage {
+    epoch: u64,
+    k: u64,
+    t: f64,
+    u: Option<f64>,
+    u_applied: f64,
+    answered: bool,
+}
+
+/// `/afsmc/telemetry`. The controller's columns are null where it did not answer.
+#[derive(Debug, Serialize)]
+struct TelemetryMessage {
+    epoch: u64,
+    k: u64,
+    t: f64,
+    s: Option<f64>,
+    f_hat: Option<f64>,
+    g_hat: Option<f64>,
+    h_hat: Option<f64>,
+    f: f64,
+    g: f64,
+    flags: u32,
+}
+
+fn number(description: &str) -> serde_json::Value {
+    serde_json::json!({"type": "number", "description": description})
+}
+
+fn nullable(description: &str) -> serde_json::Value {
+    serde_json::json!({"type": ["number", "null"], "description": description})
+}
+
+fn schema(title: &str, properties: serde_json::Value) -> serde_json::Value {
+    let required: Vec<String> = properties
+        .as_object()
+        .map(|o| o.keys().cloned().collect())
+        .unwrap_or_default();
+    serde_json::json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    })
+}
+
+fn common_fields(mut extra: serde_json::Value) -> serde_json::Value {
+    let mut base = serde_json::json!({
+        "epoch": {"type": "integer", "description": "plant epoch: 0, 1, … one per plant process"},
+        "k": {"type": "integer", "description": "tick index within the epoch"},
+        "t": number("tick time k·T (s)"),
+    });
+    if let (Some(b), Some(e)) = (base.as_object_mut(), extra.as_object_mut()) {
+        b.append(e);
+    }
+    base
+}
+
+/// The JSON schemas of the three channels, in [`TOPICS`] order: (schema name, schema).
+pub fn schemas() -> [(&'static str, serde_json::Value); 3] {
+    [
+        (
+            "afsmc.State",
+            schema(
+                "afsmc.State",
+                common_fields(serde_json::json!({
+                    "x1": number("true angle (rad)"),
+                    "x2": number("true angular rate (rad/s)"),
+                    "xd": number("reference angle (rad)"),
+                    "e": number("tracking error xd − x1 (rad)"),
+                })),
+            ),
+        ),
+        (
+            "afsmc.Control",
+            schema(
+                "afsmc.Control",
+                common_fields(serde_json::json!({
+                    "u": nullable("the controller's output (N); null if it did not answer"),
+                    "u_applied": number("the u the plant integrated over the tick (N)"),
+                    "answered": {"type": "boolean", "description": "the controller answered this tick"},
+                })),
+            ),
+        ),
+        (
+            "afsmc.Telemetry",
+            schema(
+                "afsmc.Telemetry",
+                common_fields(serde_json::json!({
+                    "s": nullable("sliding variable s = ė + k1·e (rad/s)"),
+                    "f_hat": nullable("the estimate f̂ (rad/s²)"),
+                    "g_hat": nullable("the estimate ĝ (rad/(s²·N))"),
+                    "h_hat": nullable("the switching term ĥ (rad/s²)"),
+                    "f": number("the plant's true f (rad/s²)"),
+                    "g": number("the plant's true g (rad/(s²·N))"),
+                    "flags": {"type": "integer", "description": "status bits of docs/wire.md, plant and controller OR-ed"},
+                })),
+            ),
+        ),
+    ]
+}
+
+/// Log times in ns: t, carried on across plant epochs so they never decrease.
+fn log_times(rows: &[Row], period_ns: u64) -> Vec<u64> {
+    let mut out = Vec::with_capacity(rows.len());
+    let mut offset: u64 = 0;
+    let mut previous: Option<(u64, u64)> = None;
+    for row in rows {
+        let t_ns = (row.t.max(0.0) * 1e9).round() as u64;
+        if let Some((epoch, last)) = previous {
+            if row.epoch != epoch || offset + t_ns < last {
+                offset = (last + period_ns).saturating_sub(t_ns);
+            }
+        }
+        let at = offset + t_ns;
+        out.push(at);
+        previous = Some((row.epoch, at));
+    }
+    out
+}
+
+/// What was written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RecordingSummary {
+    /// Messages per channel (every channel has one per row).
+    pub messages_per_channel: u64,
+}
+
+/// Writes `rows` as an MCAP file at `path`, with the run's configuration as metadata.
+pub fn write_mcap(
+    path: &Path,
+    config: &Config,
+    rows: &[Row],
+) -> Result<RecordingSummary, RecordingError> {
+    let mcap_err = |source| RecordingError::Mcap {
+        path: path.display().to_string(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(|source| RecordingError::Create {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let mut writer = mcap::WriteOptions::new()
+        .library(concat!("afsmc ", env!("CARGO_PKG_VERSION")))
+        .create(BufWriter::new(file))
+        .map_err(mcap_err)?;
+
+    let mut channels = [0u16; 3];
+    for (i, (name, schema)) in schemas().iter().enumerate() {
+        let data = serde_json::to_vec(schema)?;
+        let schema_id = writer
+            .add_schema(name, "jsonschema", &data)
+            .map_err(mcap_err)?;
+        channels[i] = writer
+            .add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new())
+            .map_err(mcap_err)?;
+    }
+
+    let metadata = mcap::records::Metadata {
+        name: "afsmc-run".into(),
+        metadata: BTreeMap::from([
+            ("profile".to_string(), config.profile.clone()),
+            (
+                "scenario".to_string(),
+                config.run.scenario.name().to_string(),
+            ),
+            (
+                "controller".to_string(),
+                config.controller.kind.name().to_string(),
+            ),
+            ("mode".to_string(), config.run.mode.name().to_string()),
+            ("period_ns".to_string(), config.timing.period_ns.to_string()),
+            ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+            ("config.toml".to_string(), config.to_toml()),
+        ]),
+    };
+    writer.write_metadata(&metadata).map_err(mcap_err)?;
+
+    let times = log_times(rows, config.timing.period_ns);
+    let mut buf = Vec::with_capacity(256);
+    for (row, &at) in rows.iter().zip(&times) {
+        let c = row.controller;
+        let messages: [&dyn erased::Json; 3] = [
+            &StateMessage {
+                epoch: row.epoch,
+                k: row.k,
+                t: row.t,
+                x1: row.x1,
+                x2: row.x2,
+                xd: row.xd,
+                e: row.e,
+            },
+            &ControlMessage {
+                epoch: row.epoch,
+                k: row.k,
+                t: row.t,
+                u: c.map(|c| c.u),
+                u_applied: row.u_applied,
+                answered: c.is_some(),
+            },
+            &TelemetryMessage {
+                epoch: row.epoch,
+                k: row.k,
+                t: row.t,
+                s: c.map(|c| c.s),
+                f_hat: c.map(|c| c.f_hat),
+                g_hat: c.map(|c| c.g_hat),
+                h_hat: c.map(|c| c.h_hat),
+                f: row.f,
+                g: row.g,
+                flags: row.flags,
+            },
+        ];
+        for (channel_id, message) in channels.iter().zip(messages) {
+            buf.clear();
+            message.write_json(&mut buf)?;
+            writer
+                .write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: *channel_id,
+                        // The sequence is k (an MCAP sequence is 32 bits: a 50-day run wraps).
+                        sequence: row.k as u32,
+                        log_time: at,
+                        publish_time: at,
+                    },
+                    &buf,
+                )
+                .map_err(mcap_err)?;
+        }
+    }
+    writer.finish().map_err(mcap_err)?;
+    writer
+        .into_inner()
+        .flush()
+        .map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
+    Ok(RecordingSummary {
+        messages_per_channel: rows.len() as u64,
+    })
+}
+
+/// Serialising three different message types through one loop.
+mod erased {
+    pub trait Json {
+        fn write_json(&self, out: &mut Vec<u8>) -> Result<(), serde_json::Error>;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn write_json(&self, out: &mut Vec<u8>) -> Result<(), serde_json::Error> {
+            serde_json::to_writer(out, self)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(epoch: u64, k: u64, t: f64) -> Row {
+        Row {
+            epoch,
+            k,
+            t,
+            x1: 0.0,
+            x2: 0.0,
+            xd: 0.0,
+            e: 0.0,
+            controller: None,
+            u_applied: 0.0,
+            f: 0.0,
+            g: 0.0,
+            flags: 0,
+        }
+    }
+
+    #[test]
+    fn log_times_carry_on_across_a_plant_restart() {
+        let rows = [
+            row(0, 0, 0.0),
+            row(0, 1, 0.001),
+            row(0, 2, 0.002),
+            row(1, 0, 0.0),
+            row(1, 1, 0.001),
+        ];
+        let times = log_times(&rows, 1_000_000);
+        assert_eq!(times, vec![0, 1_000_000, 2_000_000, 3_000_000, 4_000_000]);
+    }
+
+    #[test]
+    fn schemas_require_every_field_they_describe() {
+        for (name, schema) in schemas() {
+            let props = schema["properties"].as_object().unwrap();
+            let required = schema["required"].as_array().unwrap();
+            assert_eq!(props.len(), required.len(), "{name}");
+        }
+    }
+}

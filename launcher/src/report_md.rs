@@ -1,0 +1,274 @@
+//! `report.md`: the run report for a person, next to `report.json` — what ran, the
+//! figures, the metrics table against the paper's Table 1, timing and faults — and
+//! [`write_run_outputs`], which writes it with the plots and the MCAP recording.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use afsmc_config::Config;
+
+use crate::plots::{self, Figure};
+use crate::record::{Report, Row, Stats, PAPER_TABLE_1};
+use crate::recording;
+
+/// Four significant digits: plain between 0.01 and 10⁴ (1.162, 1372), else
+/// scientific (7.0886e-5), so small errors and large variations both read at a glance.
+pub(crate) fn cell(v: Option<f64>) -> String {
+    v.map_or_else(
+        || "—".to_string(),
+        |v| {
+            if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
+                let decimals = if v == 0.0 {
+                    0
+                } else {
+                    (3.0 - v.abs().log10().floor()).max(0.0) as usize
+                };
+                format!("{v:.decimals$}")
+            } else {
+                format!("{v:.4e}")
+            }
+        },
+    )
+}
+
+/// A link to one of the project's own documents: to the file in the source tree this
+/// binary was built from, while it exists there, else the document's name.
+fn doc_link(doc: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../docs")
+        .join(doc);
+    match path.canonicalize() {
+        Ok(abs) => format!("[docs/{doc}]({})", abs.display()),
+        Err(_) => format!("docs/{doc} (in the afsmc-rt repository)"),
+    }
+}
+
+fn stats_row(out: &mut String, name: &str, s: &Option<Stats>) {
+    if let Some(s) = s {
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            s.count, s.min, s.mean, s.p50, s.p90, s.p99, s.p999, s.max
+        );
+    }
+}
+
+/// A "## Figures" section embedding `figures` by their file names, each with its
+/// caption; empty when there are none. `report.md` and `soak.md` both use it.
+pub fn figures_section(figures: &[Figure]) -> String {
+    let mut md = String::new();
+    if !figures.is_empty() {
+        let _ = writeln!(md, "## Figures\n");
+        for f in figures {
+            let alt = f.file.trim_end_matches(".png");
+            let _ = writeln!(md, "![{alt}]({})\n\n*{}*\n", f.file, f.caption);
+        }
+    }
+    md
+}
+
+/// Markdown text of the report; `figures` are embedded by their file names.
+pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Run report — {}\n", plots::run_label(report));
+    let _ = writeln!(md, "| | |\n|---|---|");
+    let _ = writeln!(
+        md,
+        "| afsmc | {} (wire version {}, schema `{}`) |",
+        report.version, report.wire_version, report.schema
+    );
+    let _ = writeln!(md, "| profile | `{}` |", report.profile);
+    let _ = writeln!(md, "| scenario | `{}` |", report.scenario);
+    let _ = writeln!(md, "| controller | `{}` |", report.controller);
+    let _ = writeln!(md, "| mode | `{}` |", report.mode);
+    let _ = writeln!(
+        md,
+        "| length | {} s: ticks k = 0..{} of {} ms |",
+        report.duration_s,
+        report.ticks,
+        report.period_ns as f64 / 1e6
+    );
+    let _ = writeln!(md, "| seed | {} |", report.seed);
+    let _ = writeln!(
+        md,
+        "| interrupted | {} |\n",
+        if report.interrupted {
+            "**yes** (stopped by a signal)"
+        } else {
+            "no"
+        }
+    );
+
+    md.push_str(&figures_section(figures));
+
+    let t = &report.tracking;
+    let _ = writeln!(md, "## Tracking and chattering\n");
+    let _ = writeln!(
+        md,
+        "Metrics as {} defines them, on the true state.\n",
+        doc_link("control-problem.md")
+    );
+    let _ = writeln!(md, "| metric | 0–10 s | 0–20 s |\n|---|---:|---:|");
+    for (name, a, b) in [
+        ("ITSE ∫t·e² dt (rad²·s²)", t.itse_10s, t.itse_20s),
+        ("ISE ∫e² dt (rad²·s)", t.ise_10s, t.ise_20s),
+        ("IAE ∫\\|e\\| dt (rad·s)", t.iae_10s, t.iae_20s),
+    ] {
+        let _ = writeln!(md, "| {name} | {} | {} |", cell(a), cell(b));
+    }
+    let _ = writeln!(md, "\n| metric | value |\n|---|---:|");
+    for (name, v) in [
+        ("max \\|e\\| after 2 s (rad)", t.max_abs_e_after_2s),
+        ("min ĝ (rad/(s²·N))", t.min_g_hat),
+        ("max \\|u\\| (N)", t.max_abs_u),
+        ("u total variation per s (N/s)", t.u_total_variation_per_s),
+        ("u power share above 50 Hz", t.u_power_share_above_50hz),
+    ] {
+        let _ = writeln!(md, "| {name} | {} |", cell(v));
+    }
+
+    let _ = writeln!(md, "\n## Against the paper's Table 1\n");
+    let _ = writeln!(
+        md,
+        "The paper prints ITSE without its horizon; this run's ITSE is given over 10 s and 20 s.\n"
+    );
+    let _ = writeln!(md, "| controller | ITSE |\n|---|---:|");
+    let _ = writeln!(
+        md,
+        "| **this run** ({}), 0–10 s | {} |",
+        report.controller,
+        cell(t.itse_10s)
+    );
+    let _ = writeln!(
+        md,
+        "| **this run** ({}), 0–20 s | {} |",
+        report.controller,
+        cell(t.itse_20s)
+    );
+    for (name, itse) in PAPER_TABLE_1 {
+        let _ = writeln!(md, "| {name} | {itse:.4e} |");
+    }
+
+    let tm = &report.timing;
+    let _ = writeln!(md, "\n## Timing\n");
+    let any_stats = [
+        &tm.tick_lateness_us,
+        &tm.period_error_us,
+        &tm.round_trip_us,
+        &tm.state_age_us,
+        &tm.compute_ns,
+        &tm.probe_lateness_us,
+    ]
+    .iter()
+    .any(|s| s.is_some());
+    if any_stats {
+        let _ = writeln!(
+            md,
+            "| quantity | count | min | mean | p50 | p90 | p99 | p99.9 | max |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|"
+        );
+        stats_row(&mut md, "tick lateness (µs)", &tm.tick_lateness_us);
+        stats_row(&mut md, "period error (µs)", &tm.period_error_us);
+        stats_row(&mut md, "round trip (µs)", &tm.round_trip_us);
+        stats_row(&mut md, "state age (µs)", &tm.state_age_us);
+        stats_row(&mut md, "compute (ns)", &tm.compute_ns);
+        stats_row(&mut md, "probe lateness (µs)", &tm.probe_lateness_us);
+        md.push('\n');
+    } else {
+        let _ = writeln!(
+            md,
+            "No timing: this mode runs without processes or a clock (`inprocess`).\n"
+        );
+    }
+    let _ = writeln!(md, "| counter | value |\n|---|---:|");
+    for (name, v) in [
+        ("deadline misses", tm.deadline_misses),
+        ("lost samples", tm.lost_samples),
+        ("duplicate samples", tm.duplicate_samples),
+        ("out-of-order samples", tm.out_of_order_samples),
+        ("lost telemetry rows", tm.lost_telemetry_rows),
+        ("overruns", tm.overruns),
+    ] {
+        let _ = writeln!(md, "| {name} | {v} |");
+    }
+
+    let f = &report.faults;
+    let _ = writeln!(md, "\n## Faults\n");
+    let _ = writeln!(md, "| counter | value |\n|---|---:|");
+    for (name, v) in [
+        ("safe-state entries", f.safe_state_entries),
+        ("rejected samples", f.rejected_samples),
+        ("projection-active ticks", f.projection_active_ticks),
+        ("saturated ticks", f.saturated_ticks),
+        ("basis-underflow ticks", f.basis_underflow_ticks),
+        ("non-finite controls", f.non_finite_controls),
+        ("child exits", f.child_exits.len() as u64),
+    ] {
+        let _ = writeln!(md, "| {name} | {v} |");
+    }
+    if !f.events.is_empty() {
+        let _ = writeln!(
+            md,
+            "\nFirst events of each kind:\n\n| tick | kind | detail |\n|---:|---|---|"
+        );
+        for e in &f.events {
+            let _ = writeln!(
+                md,
+                "| {} | `{}` | {} |",
+                e.tick,
+                e.kind,
+                e.detail.replace('|', "\\|")
+            );
+        }
+    }
+
+    if !files.is_empty() {
+        let _ = writeln!(md, "\n## Files\n");
+        for file in files {
+            let _ = writeln!(md, "- [`{file}`]({file})");
+        }
+    }
+    md
+}
+
+/// What [`write_run_outputs`] wrote.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunOutputs {
+    pub figures: Vec<Figure>,
+    pub recording: Option<PathBuf>,
+    pub report_md: Option<PathBuf>,
+}
+
+/// Writes the figures, `recording.mcap` and `report.md` into the run folder `out`, after
+/// `report.json`. A failure here is logged and does not fail the run: the run's result
+/// is in `report.json` and `telemetry.csv` already.
+pub fn write_run_outputs(out: &Path, config: &Config, report: &Report, rows: &[Row]) -> RunOutputs {
+    let mut outputs = RunOutputs::default();
+    match plots::write_run_plots(out, report, rows) {
+        Ok(figures) => outputs.figures = figures,
+        Err(e) => tracing::warn!("no plots: {e}"),
+    }
+    let mcap_path = out.join("recording.mcap");
+    match recording::write_mcap(&mcap_path, config, rows) {
+        Ok(_) => outputs.recording = Some(mcap_path),
+        Err(e) => tracing::warn!("no recording: {e}"),
+    }
+    let mut files: Vec<String> = ["report.json", "telemetry.csv", "config.toml"]
+        .into_iter()
+        .map(String::from)
+        .collect();
+    if outputs.recording.is_some() {
+        files.push("recording.mcap".into());
+    }
+    files.extend(outputs.figures.iter().map(|f| f.file.clone()));
+    for log in ["controller.log", "plant.log"] {
+        if out.join(log).is_file() {
+            files.push(log.into());
+        }
+    }
+    let md_path = out.join("report.md");
+    match std::fs::write(&md_path, render(report, &outputs.figures, &files)) {
+        Ok(()) => outputs.report_md = Some(md_path),
+        Err(e) => tracing::warn!("cannot write {}: {e}", md_path.display()),
+    }
+    outputs
+}

@@ -1,0 +1,1140 @@
+//! `afsmc tune`: a derivative-free search of the AFSMC's gains over the robustness
+//! scenarios, and the profile TOML and tables it writes.
+//!
+//! # The cost
+//! Every candidate runs once per scenario, in process (the scenarios in parallel), for the
+//! base configuration's duration (20 s by default), with projection and saturation on.
+//! Per scenario s:
+//!
+//! ```text
+//! c_s = ITSE_s(10 s) / I0  +  (TV_s / V0)²  +  10·log10(1 + P_s / P0)  +  n_s  +  D_s
+//! ```
+//!
+//! - ITSE_s(10 s): the ∫₀¹⁰ t·e² dt on the true state. I0 = 4.6e-6 rad²·s², the
+//!   `tuned` profile's nominal target, so 1 means "on target".
+//! - TV_s: the total variation of the applied u per second (t ≥ 2 s). V0 = 60 /s,
+//!   the noisy target; squared, so that a calm u costs next to nothing and chattering a
+//!   lot.
+//! - P_s: the share of u's power above 50 Hz (t ≥ 2 s), P0 = 1e-7, a tenth of the
+//!   `tuned` profile's limit: 0.4 at 1e-8, 10 at 1e-6, 63 for a u that chatters. Only
+//!   where the ideal u is smooth: not with sensor noise (P then measures the sensor, which
+//!   the total variation already prices) nor with a step disturbance (which asks for a
+//!   step in u).
+//! - n_s: the number of ticks after 0.5 s at which u was saturated.
+//! - D_s = 1e8·(2 − the fraction of the run completed) if the run diverged: the
+//!   pendulum fell, u or a metric was not finite, or a state sample was rejected. (A run
+//!   that stays within the fallen-pendulum limit has ITSE/I0 below 1.5e7.) The other
+//!   terms are then dropped.
+//!
+//! J = Σ_s c_s. The optimiser, argmin's Nelder–Mead, minimises ln J over log10 of each
+//! parameter (clamped to [`Parameter::bounds`]). It explores first: up to four runs from
+//! the base configuration's values, each from its own seeded random simplex and with an
+//! equal share of half the budget (one run, unlimited, for a budget under 12·(n + 1) with
+//! n parameters), since one simplex may settle in a poor basin (from the `paper`
+//! profile's gains, a u that chatters at J ≈ 300 while the good basin has J ≈ 2). It then
+//! refines: it restarts around the best point found, halving the step at every restart,
+//! until the budget of evaluations is spent. The search is deterministic: the same options and seed give the same evaluations, bit for bit.
+//! The sensor noise of the `noisy` scenario is drawn from the configuration's `run.seed`,
+//! not from the tuner's seed, so every candidate meets the same noise.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::sync::atomic::AtomicBool;
+
+use afsmc_common::flags;
+use afsmc_common::fuzzy::{BasisSpec, Membership};
+use afsmc_config::DisturbanceConfig;
+use afsmc_config::{Config, Mode, Scenario};
+use argmin::core::{
+    CostFunction, Error as ArgminError, Executor, IterState, Problem, Solver, TerminationReason,
+    TerminationStatus, KV,
+};
+use argmin::solver::neldermead::NelderMead;
+use rand::{Rng as _, SeedableRng as _};
+use rand_chacha::ChaCha8Rng;
+
+use crate::inprocess::{run_inprocess, Outcome};
+use crate::record::tracking_metrics;
+
+/// I0 of the cost: the nominal ITSE(10 s) target, rad²·s².
+pub const ITSE_SCALE: f64 = 4.6e-6;
+/// V0 of the cost: the noisy total-variation target, per second.
+pub const TOTAL_VARIATION_SCALE: f64 = 60.0;
+/// Saturation only counts after this time (the start-up transient may use the limit).
+pub const SATURATION_FREE_S: f64 = 0.5;
+/// P0 of the cost: the power share above 50 Hz at which its term is 10·log10(2).
+pub const POWER_SHARE_SCALE: f64 = 1e-7;
+/// D of a diverged run, per unit of (2 − completed fraction).
+pub const DIVERGENCE_PENALTY: f64 = 1e8;
+/// The first simplex's step unless told otherwise, in decades of every parameter.
+pub const DEFAULT_STEP_DECADES: f64 = 2.0;
+/// Exploring runs at most.
+const MAX_STARTS: usize = 4;
+/// Restarts halve the step down to this.
+const MIN_STEP_DECADES: f64 = 0.05;
+/// Nelder–Mead has converged when the standard deviation of ln J over the simplex is below this.
+const SD_TOLERANCE: f64 = 1e-4;
+
+/// A configuration key the tuner searches.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Parameter {
+    /// `controller.k1`, eq. (7).
+    K1,
+    /// `controller.afsmc.r1`, eq. (15).
+    R1,
+    /// `controller.afsmc.r2`, eq. (16).
+    R2,
+    /// `controller.afsmc.r3`, eq. (17).
+    R3,
+    /// `controller.afsmc.g-min` of the projection.
+    GMin,
+    /// The width of the first Gaussian of ξ's basis; the others keep their ratio to it.
+    StateWidth,
+    /// The width of the first Gaussian of φ's basis (ZO in the paper's); the others keep
+    /// their ratio to it.
+    SwitchingWidth,
+}
+
+impl Parameter {
+    /// k1, r1, r2, r3: what `afsmc tune` searches unless told otherwise.
+    pub const GAINS: [Parameter; 4] = [Parameter::K1, Parameter::R1, Parameter::R2, Parameter::R3];
+    /// Every parameter, in the order of `--params`.
+    pub const ALL: [Parameter; 7] = [
+        Parameter::K1,
+        Parameter::R1,
+        Parameter::R2,
+        Parameter::R3,
+        Parameter::GMin,
+        Parameter::StateWidth,
+        Parameter::SwitchingWidth,
+    ];
+
+    /// The name `--params` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Parameter::K1 => "k1",
+            Parameter::R1 => "r1",
+            Parameter::R2 => "r2",
+            Parameter::R3 => "r3",
+            Parameter::GMin => "g-min",
+            Parameter::StateWidth => "state-width",
+            Parameter::SwitchingWidth => "switching-width",
+        }
+    }
+
+    /// The range searched (the log-space search is clamped to it).
+    pub fn bounds(self) -> (f64, f64) {
+        match self {
+            Parameter::K1 => (0.1, 1000.0),
+            Parameter::R1 | Parameter::R2 | Parameter::R3 => (1e-3, 1e7),
+            Parameter::GMin => (1e-3, 1.0),
+            Parameter::StateWidth | Parameter::SwitchingWidth => (1e-3, 10.0),
+        }
+    }
+
+    /// The parameter's value in `config` (NaN for a width the basis does not have).
+    pub fn get(self, config: &Config) -> f64 {
+        let c = &config.controller;
+        match self {
+            Parameter::K1 => c.k1,
+            Parameter::R1 => c.afsmc.r1,
+            Parameter::R2 => c.afsmc.r2,
+            Parameter::R3 => c.afsmc.r3,
+            Parameter::GMin => c.afsmc.g_min,
+            Parameter::StateWidth => first_width(&config.fuzzy.state_basis),
+            Parameter::SwitchingWidth => first_width(&config.fuzzy.switching_basis),
+        }
+    }
+
+    /// Sets the parameter in `config`.
+    pub fn set(self, config: &mut Config, value: f64) {
+        let c = &mut config.controller;
+        match self {
+            Parameter::K1 => c.k1 = value,
+            Parameter::R1 => c.afsmc.r1 = value,
+            Parameter::R2 => c.afsmc.r2 = value,
+            Parameter::R3 => c.afsmc.r3 = value,
+            Parameter::GMin => c.afsmc.g_min = value,
+            Parameter::StateWidth => scale_widths(&mut config.fuzzy.state_basis, value),
+            Parameter::SwitchingWidth => scale_widths(&mut config.fuzzy.switching_basis, value),
+        }
+    }
+}
+
+impl std::fmt::Display for Parameter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Parameter {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Parameter::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Parameter::ALL.iter().map(|p| p.name()).collect();
+                format!(
+                    "unknown parameter {s:?}; the parameters are {}",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+/// A scenario by its name (for `--scenarios`).
+pub fn parse_scenario(s: &str) -> Result<Scenario, String> {
+    Scenario::ALL
+        .into_iter()
+        .find(|sc| sc.name() == s)
+        .ok_or_else(|| {
+            let names: Vec<_> = Scenario::ALL.iter().map(|sc| sc.name()).collect();
+            format!(
+                "unknown scenario {s:?}; the scenarios are {}",
+                names.join(", ")
+            )
+        })
+}
+
+fn gaussian_widths(spec: &mut BasisSpec) -> impl Iterator<Item = &mut f64> {
+    spec.inputs
+        .iter_mut()
+        .flat_map(|i| i.terms.iter_mut())
+        .filter_map(|t| match &mut t.membership {
+            Membership::Gaussian { width, .. } => Some(width),
+            _ => None,
+        })
+}
+
+fn first_width(spec: &BasisSpec) -> f64 {
+    spec.inputs
+        .iter()
+        .flat_map(|i| i.terms.iter())
+        .find_map(|t| match t.membership {
+            Membership::Gaussian { width, .. } => Some(width),
+            _ => None,
+        })
+        .unwrap_or(f64::NAN)
+}
+
+fn scale_widths(spec: &mut BasisSpec, first: f64) {
+    let factor = first / first_width(spec);
+    for w in gaussian_widths(spec) {
+        *w *= factor;
+    }
+}
+
+/// Why a search could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TuneError {
+    /// `--scenarios` named none.
+    #[error("no scenario to tune over: name at least one of nominal, sine, step, heavy, noisy")]
+    NoScenarios,
+    /// `--params` named none.
+    #[error("no parameter to tune: name at least one of k1, r1, r2, r3, g-min, state-width, switching-width")]
+    NoParameters,
+    /// The budget cannot even evaluate the first simplex.
+    #[error("--budget {budget} is too small: the first simplex of {parameters} parameters needs {needed} evaluations")]
+    BudgetTooSmall {
+        budget: usize,
+        parameters: usize,
+        needed: usize,
+    },
+    /// The simplex step is not a positive number of decades.
+    #[error("--step {step}: the first simplex's step must be a number of decades > 0")]
+    BadStep { step: f64 },
+    /// A width parameter was asked for but its basis has no Gaussian term.
+    #[error("--params {parameter}: the basis has no Gaussian term whose width could be tuned")]
+    NoGaussian { parameter: Parameter },
+    /// The base configuration (with projection and saturation on) does not validate.
+    #[error(transparent)]
+    Invalid(#[from] afsmc_config::ConfigError),
+    /// The controller could not be built from the base configuration.
+    #[error(transparent)]
+    Build(#[from] afsmc_controller::law::BuildError),
+    /// The optimiser stopped with an error.
+    #[error("the optimiser failed: {0}")]
+    Optimiser(String),
+    /// The profile could not be written as TOML.
+    #[error("cannot write the profile as TOML: {0}")]
+    Toml(String),
+}
+
+/// What one scenario's run of a candidate gave.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScenarioScore {
+    pub scenario: Scenario,
+    /// ITSE over 10 s (over the whole run if the configured duration is shorter); NaN if
+    /// the pendulum fell before 10 s.
+    pub itse_10s: f64,
+    pub itse_20s: Option<f64>,
+    /// Total variation of the applied u per second, t ≥ 2 s.
+    pub u_total_variation_per_s: f64,
+    /// u's power share above 50 Hz, t ≥ 2 s.
+    pub u_power_share_above_50hz: f64,
+    pub saturated_ticks_after_0_5s: u64,
+    /// The raw ĝ's minimum over the run.
+    pub min_g_hat: f64,
+    pub projection_ticks: u64,
+    /// Why the run counts as diverged, if it does.
+    pub diverged: Option<String>,
+    /// c_s of the cost (module doc).
+    pub cost: f64,
+}
+
+/// One candidate: its parameter values and what every scenario gave.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evaluation {
+    /// In the order of [`TuneOptions::parameters`].
+    pub values: Vec<f64>,
+    /// In the order of [`TuneOptions::scenarios`].
+    pub scores: Vec<ScenarioScore>,
+    /// J = Σ c_s.
+    pub cost: f64,
+}
+
+impl Evaluation {
+    /// The score of one scenario, if it was run.
+    pub fn score(&self, scenario: Scenario) -> Option<&ScenarioScore> {
+        self.scores.iter().find(|s| s.scenario == scenario)
+    }
+
+    /// No scenario diverged.
+    pub fn robust(&self) -> bool {
+        self.scores.iter().all(|s| s.diverged.is_none())
+    }
+}
+
+/// What `afsmc tune` searches, over what, and for how long.
+#[derive(Clone, Debug)]
+pub struct TuneOptions {
+    /// The starting point and everything not searched (the plant, the reference, …).
+    pub base: Config,
+    pub scenarios: Vec<Scenario>,
+    pub parameters: Vec<Parameter>,
+    /// The number of cost evaluations (each runs every scenario once).
+    pub budget: usize,
+    /// Seeds the simplexes of the search.
+    pub seed: u64,
+    /// The first simplex's step, in decades of every parameter (restarts halve it).
+    pub step_decades: f64,
+}
+
+/// One evaluation's progress report.
+#[derive(Clone, Copy, Debug)]
+pub struct Progress<'a> {
+    /// 1-based index of this evaluation.
+    pub evaluation: usize,
+    pub budget: usize,
+    /// 0-based index of the Nelder–Mead run this evaluation belongs to.
+    pub run: usize,
+    /// The run explores from the base point (else it refines the best so far).
+    pub exploring: bool,
+    pub parameters: &'a [Parameter],
+    pub current: &'a Evaluation,
+    pub best: &'a Evaluation,
+    /// This evaluation is a new best.
+    pub improved: bool,
+}
+
+/// The search's result.
+#[derive(Clone, Debug)]
+pub struct TuneResult {
+    pub parameters: Vec<Parameter>,
+    pub scenarios: Vec<Scenario>,
+    /// The base configuration's values (with projection and saturation on).
+    pub before: Evaluation,
+    pub best: Evaluation,
+    /// Every evaluation, in order.
+    pub evaluations: Vec<Evaluation>,
+    /// Nelder–Mead runs (exploring and refining).
+    pub runs: usize,
+    /// The base configuration with the best values, projection and saturation on.
+    pub config: Config,
+}
+
+/// The configuration of a candidate: `base` with `values`, projection and saturation on.
+pub fn candidate(base: &Config, parameters: &[Parameter], values: &[f64]) -> Config {
+    let mut config = base.clone();
+    for (p, v) in parameters.iter().zip(values) {
+        p.set(&mut config, *v);
+    }
+    config.controller.afsmc.projection = true;
+    config.controller.afsmc.saturation = true;
+    config
+}
+
+/// Scores one finished run of `config` (the configuration it ran with, scenario applied).
+pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
+    let metrics = tracking_metrics(config, &outcome.rows);
+    let saturated_ticks_after_0_5s = outcome
+        .rows
+        .iter()
+        .filter(|r| r.t > SATURATION_FREE_S && r.flags & flags::SATURATED != 0)
+        .count() as u64;
+    let itse_10s = match (metrics.itse_10s, outcome.fallen_at) {
+        (Some(v), _) => v,
+        // A run shorter than 10 s (a quick search): ITSE over all of it.
+        (None, None) => itse_whole_run(config, &outcome.rows),
+        (None, Some(_)) => f64::NAN,
+    };
+    let total_variation = metrics.u_total_variation_per_s.unwrap_or(f64::NAN);
+    let ticks = afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns);
+    let f = &outcome.faults;
+    let diverged = if let Some(k) = outcome.fallen_at {
+        Some(format!(
+            "fell at t = {} s",
+            afsmc_common::time::tick_time_s(k, config.timing.period_ns)
+        ))
+    } else if f.non_finite_controls > 0 {
+        Some(format!("{} controls not finite", f.non_finite_controls))
+    } else if f.rejected_samples > 0 {
+        Some(format!("{} state samples rejected", f.rejected_samples))
+    } else if !itse_10s.is_finite() || !total_variation.is_finite() {
+        Some("a metric is not finite".into())
+    } else {
+        None
+    };
+    let power_share = metrics.u_power_share_above_50hz.unwrap_or(f64::NAN);
+    let noise = &config.plant.sensor_noise;
+    let smooth = noise.angle_std_rad == 0.0
+        && noise.rate_std_rad_s == 0.0
+        && !matches!(config.plant.disturbance, DisturbanceConfig::Step { .. });
+    let cost = match &diverged {
+        None => {
+            let chattering = if !smooth || !power_share.is_finite() {
+                0.0
+            } else {
+                10.0 * (1.0 + power_share / POWER_SHARE_SCALE).log10()
+            };
+            itse_10s / ITSE_SCALE
+                + (total_variation / TOTAL_VARIATION_SCALE).powi(2)
+                + chattering
+                + saturated_ticks_after_0_5s as f64
+        }
+        Some(_) => {
+            let completed = outcome.rows.len().saturating_sub(1) as f64 / ticks.max(1) as f64;
+            DIVERGENCE_PENALTY * (2.0 - completed.min(1.0))
+        }
+    };
+    ScenarioScore {
+        scenario: config.run.scenario,
+        itse_10s,
+        itse_20s: metrics.itse_20s,
+        u_total_variation_per_s: total_variation,
+        u_power_share_above_50hz: power_share,
+        saturated_ticks_after_0_5s,
+        min_g_hat: metrics.min_g_hat.unwrap_or(f64::NAN),
+        projection_ticks: f.projection_active_ticks,
+        diverged,
+        cost,
+    }
+}
+
+/// ∫ t·e² dt over every row, by the trapezoid rule (the ITSE, for a short run).
+fn itse_whole_run(config: &Config, rows: &[crate::record::Row]) -> f64 {
+    let h = config.period_s();
+    rows.windows(2)
+        .map(|w| 0.5 * h * (w[0].t * w[0].e * w[0].e + w[1].t * w[1].e * w[1].e))
+        .sum()
+}
+
+/// Runs `config` in every scenario, in parallel, in process, and scores each run.
+pub fn evaluate(config: &Config, scenarios: &[Scenario]) -> Vec<ScenarioScore> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = scenarios
+            .iter()
+            .map(|&scenario| scope.spawn(move || evaluate_one(config, scenario)))
+            .collect();
+        handles
+            .into_iter()
+            .zip(scenarios)
+            .map(|(h, &scenario)| {
+                h.join()
+                    .unwrap_or_else(|_| failed(scenario, "the run panicked".into()))
+            })
+            .collect()
+    })
+}
+
+fn failed(scenario: Scenario, why: String) -> ScenarioScore {
+    ScenarioScore {
+        scenario,
+        itse_10s: f64::NAN,
+        itse_20s: None,
+        u_total_variation_per_s: f64::NAN,
+        u_power_share_above_50hz: f64::NAN,
+        saturated_ticks_after_0_5s: 0,
+        min_g_hat: f64::NAN,
+        projection_ticks: 0,
+        diverged: Some(why),
+        cost: 2.0 * DIVERGENCE_PENALTY,
+    }
+}
+
+fn evaluate_one(base: &Config, scenario: Scenario) -> ScenarioScore {
+    let mut config = base.clone();
+    config.apply_scenario(scenario);
+    config.run.mode = Mode::Inprocess;
+    if let Err(e) = config.validate() {
+        return failed(scenario, format!("invalid: {e}"));
+    }
+    match run_inprocess(&config, &AtomicBool::new(false)) {
+        Ok(outcome) => score_run(&config, &outcome),
+        Err(e) => failed(scenario, e.to_string()),
+    }
+}
+
+/// The search's shared state: every evaluation, a cache by parameter bits, the progress sink.
+struct Search<'a> {
+    options: &'a TuneOptions,
+    evaluations: Vec<Evaluation>,
+    cache: HashMap<Vec<u64>, f64>,
+    best: usize,
+    run: usize,
+    exploring: bool,
+    progress: &'a mut dyn FnMut(&Progress),
+}
+
+impl Search<'_> {
+    /// log10 coordinates → clamped values.
+    fn values(&self, x: &[f64]) -> Vec<f64> {
+        self.options
+            .parameters
+            .iter()
+            .zip(x)
+            .map(|(p, v)| {
+                let (lo, hi) = p.bounds();
+                significant(10f64.powf(v.clamp(lo.log10(), hi.log10())))
+            })
+            .collect()
+    }
+
+    fn ln_cost(&mut self, x: &[f64]) -> f64 {
+        let values = self.values(x);
+        let key: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
+        if let Some(c) = self.cache.get(&key) {
+            return *c;
+        }
+        if self.evaluations.len() >= self.options.budget {
+            // Spent: Nelder–Mead's last shrink sees the rest as infinitely bad.
+            return f64::INFINITY;
+        }
+        let config = candidate(&self.options.base, &self.options.parameters, &values);
+        let scores = evaluate(&config, &self.options.scenarios);
+        let cost: f64 = scores.iter().map(|s| s.cost).sum();
+        let ln = if cost.is_nan() { f64::MAX } else { cost.ln() };
+        self.cache.insert(key, ln);
+        self.evaluations.push(Evaluation {
+            values,
+            scores,
+            cost,
+        });
+        let index = self.evaluations.len() - 1;
+        let improved = index == 0 || cost < self.evaluations[self.best].cost;
+        if improved {
+            self.best = index;
+        }
+        (self.progress)(&Progress {
+            evaluation: index + 1,
+            budget: self.options.budget,
+            run: self.run,
+            exploring: self.exploring,
+            parameters: &self.options.parameters,
+            current: &self.evaluations[index],
+            best: &self.evaluations[self.best],
+            improved,
+        });
+        ln
+    }
+}
+
+/// `v` to 4 significant digits, as the nearest f64 to that decimal: the profile then
+/// holds short numbers, and exactly the values that were evaluated.
+fn significant(v: f64) -> f64 {
+    format!("{v:.3e}").parse().unwrap_or(v)
+}
+
+/// argmin's view of the search: ln J of a point in log10 space.
+struct Objective<'s, 'a> {
+    search: &'s RefCell<Search<'a>>,
+}
+
+impl CostFunction for Objective<'_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
+        Ok(self.search.borrow_mut().ln_cost(x))
+    }
+}
+
+type NmState = IterState<Vec<f64>, (), (), (), (), f64>;
+
+/// Nelder–Mead that also stops when its share of the budget is spent.
+struct WithinBudget<'s, 'a> {
+    inner: NelderMead<Vec<f64>, f64>,
+    search: &'s RefCell<Search<'a>>,
+    /// Stop once this many evaluations (of the whole search) are done.
+    limit: usize,
+}
+
+impl<'s, 'a> Solver<Objective<'s, 'a>, NmState> for WithinBudget<'s, 'a> {
+    fn name(&self) -> &str {
+        "Nelder-Mead within a budget of evaluations"
+    }
+
+    fn init(
+        &mut self,
+        problem: &mut Problem<Objective<'s, 'a>>,
+        state: NmState,
+    ) -> Result<(NmState, Option<KV>), ArgminError> {
+        self.inner.init(problem, state)
+    }
+
+    fn next_iter(
+        &mut self,
+        problem: &mut Problem<Objective<'s, 'a>>,
+        state: NmState,
+    ) -> Result<(NmState, Option<KV>), ArgminError> {
+        self.inner.next_iter(problem, state)
+    }
+
+    fn terminate(&mut self, state: &NmState) -> TerminationStatus {
+        if self.search.borrow().evaluations.len() >= self.limit {
+            return TerminationStatus::Terminated(TerminationReason::SolverExit(
+                "this run's share of the budget is spent".into(),
+            ));
+        }
+        <NelderMead<Vec<f64>, f64> as Solver<Objective<'s, 'a>, NmState>>::terminate(
+            &mut self.inner,
+            state,
+        )
+    }
+}
+
+/// A seeded simplex around `center`: vertex i steps `step` decades along axis i (random
+/// sign), with a jitter of up to a fifth of the step on the other axes.
+fn simplex(center: &[f64], step: f64, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
+    let mut vertices = vec![center.to_vec()];
+    for i in 0..center.len() {
+        let mut v = center.to_vec();
+        for (j, x) in v.iter_mut().enumerate() {
+            if i == j {
+                *x += if rng.gen::<bool>() { step } else { -step };
+            } else {
+                *x += rng.gen_range(-0.2..=0.2) * step;
+            }
+        }
+        vertices.push(v);
+    }
+    vertices
+}
+
+/// Searches the parameters; `progress` hears of every evaluation.
+pub fn tune(
+    options: &TuneOptions,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<TuneResult, TuneError> {
+    if options.scenarios.is_empty() {
+        return Err(TuneError::NoScenarios);
+    }
+    let n = options.parameters.len();
+    if n == 0 {
+        return Err(TuneError::NoParameters);
+    }
+    if !(options.step_decades > 0.0 && options.step_decades.is_finite()) {
+        return Err(TuneError::BadStep {
+            step: options.step_decades,
+        });
+    }
+    if options.budget < n + 1 {
+        return Err(TuneError::BudgetTooSmall {
+            budget: options.budget,
+            parameters: n,
+            needed: n + 1,
+        });
+    }
+    for &parameter in &options.parameters {
+        if !parameter.get(&options.base).is_finite() {
+            return Err(TuneError::NoGaussian { parameter });
+        }
+    }
+    let start: Vec<f64> = options
+        .parameters
+        .iter()
+        .map(|p| {
+            let (lo, hi) = p.bounds();
+            p.get(&options.base).clamp(lo, hi).log10()
+        })
+        .collect();
+    let first = candidate(
+        &options.base,
+        &options.parameters,
+        &start
+            .iter()
+            .map(|x| significant(10f64.powf(*x)))
+            .collect::<Vec<_>>(),
+    );
+    first.validate()?;
+    afsmc_controller::law::AnyController::from_config(&first)?;
+
+    let search = RefCell::new(Search {
+        options,
+        evaluations: Vec::with_capacity(options.budget),
+        cache: HashMap::new(),
+        best: 0,
+        run: 0,
+        exploring: true,
+        progress,
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let spent = || search.borrow().evaluations.len();
+    let mut runs = 0;
+    let mut nelder_mead = |center: &[f64], step: f64, limit: usize| -> Result<(), TuneError> {
+        search.borrow_mut().run = runs;
+        let solver = WithinBudget {
+            inner: NelderMead::new(simplex(center, step, &mut rng))
+                .with_sd_tolerance(SD_TOLERANCE)
+                .map_err(|e| TuneError::Optimiser(e.to_string()))?,
+            search: &search,
+            limit,
+        };
+        Executor::new(Objective { search: &search }, solver)
+            .configure(|state| state.max_iters(options.budget as u64))
+            .run()
+            .map_err(|e| TuneError::Optimiser(e.to_string()))?;
+        runs += 1;
+        Ok(())
+    };
+    let best_point = || -> Vec<f64> {
+        let s = search.borrow();
+        s.evaluations[s.best]
+            .values
+            .iter()
+            .map(|v| v.log10())
+            .collect()
+    };
+
+    // Explore: runs from the base point, each with its own simplex and share.
+    let starts = (options.budget / (12 * (n + 1))).clamp(1, MAX_STARTS);
+    let share = options.budget / (2 * starts);
+    for _ in 0..starts {
+        let limit = if starts == 1 {
+            options.budget
+        } else {
+            (spent() + share).min(options.budget)
+        };
+        // Every run after the first re-uses the cached centre: n new evaluations at least.
+        if spent() + n > limit {
+            break;
+        }
+        nelder_mead(&start, options.step_decades, limit)?;
+    }
+    // Refine: restarts around the best point, halving the step.
+    search.borrow_mut().exploring = false;
+    let mut step = options.step_decades;
+    while spent() + n < options.budget {
+        step = (step * 0.5).max(MIN_STEP_DECADES);
+        nelder_mead(&best_point(), step, options.budget)?;
+    }
+    let s = search.into_inner();
+    let best = s.evaluations[s.best].clone();
+    let before = s.evaluations[0].clone();
+    Ok(TuneResult {
+        parameters: options.parameters.clone(),
+        scenarios: options.scenarios.clone(),
+        config: candidate(&options.base, &options.parameters, &best.values),
+        before,
+        best,
+        evaluations: s.evaluations,
+        runs,
+    })
+}
+
+/// The keys of `config` that differ from `reference` (recursively, tables key by key).
+fn diff(config: &toml::Table, reference: &toml::Table) -> toml::Table {
+    let mut out = toml::Table::new();
+    for (key, value) in config {
+        match (value, reference.get(key)) {
+            (toml::Value::Table(a), Some(toml::Value::Table(b))) => {
+                let d = diff(a, b);
+                if !d.is_empty() {
+                    out.insert(key.clone(), toml::Value::Table(d));
+                }
+            }
+            (a, Some(b)) if a == b => {}
+            (a, _) => {
+                out.insert(key.clone(), a.clone());
+            }
+        }
+    }
+    out
+}
+
+/// Adds to `out` the keys of `extra` that `out` lacks, taking their values from `config`.
+fn add_keys(out: &mut toml::Table, extra: &toml::Table, config: &toml::Table) {
+    for (key, value) in extra {
+        let Some(source) = config.get(key) else {
+            continue;
+        };
+        match (value, source) {
+            (toml::Value::Table(e), toml::Value::Table(c)) => {
+                let entry = out
+                    .entry(key.clone())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                if let toml::Value::Table(o) = entry {
+                    add_keys(o, e, c);
+                }
+            }
+            _ => {
+                out.entry(key.clone()).or_insert_with(|| source.clone());
+            }
+        }
+    }
+}
+
+fn to_table(config: &Config) -> Result<toml::Table, TuneError> {
+    toml::Table::try_from(config).map_err(|e| TuneError::Toml(e.to_string()))
+}
+
+/// Formats a figure the way every table here does.
+fn sci(v: f64) -> String {
+    if v.is_nan() {
+        "—".into()
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+/// The result as a profile TOML: `profile = "tuned"` and only the keys that differ from
+/// `liu` (and from the built-in `tuned`, so the file reads back the same on top of
+/// either), with the search and every scenario's cost as comments. `command` is the
+/// command line that ran the search.
+pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneError> {
+    let tuned = to_table(&result.config)?;
+    let liu = to_table(&Config::layered(Some("liu"), None)?)?;
+    let mut keys = diff(&tuned, &liu);
+    if let Ok(builtin) = Config::layered(Some("tuned"), None) {
+        let builtin_diff = diff(&to_table(&builtin)?, &liu);
+        add_keys(&mut keys, &builtin_diff, &tuned);
+    }
+    keys.remove("profile");
+    let body = toml::to_string(&keys).map_err(|e| TuneError::Toml(e.to_string()))?;
+
+    let mut s = String::new();
+    let r = &result.config.reference;
+    let _ = writeln!(
+        s,
+        "# afsmc-rt — profile `tuned`: the AFSMC's gains found by `afsmc tune` for the reference"
+    );
+    let _ = writeln!(
+        s,
+        "# xd = {}·sin({}·t), with projection and saturation on. Every key is documented in",
+        r.amplitude_rad, r.angular_frequency_rad_s
+    );
+    let _ = writeln!(s, "# liu.toml; this file names only what differs from it.");
+    let _ = writeln!(s, "#");
+    let _ = writeln!(s, "# Found by: {command}");
+    let names: Vec<_> = result.parameters.iter().map(|p| p.name()).collect();
+    let _ = writeln!(
+        s,
+        "# Nelder–Mead (argmin) on ln J over log10 of {}: {} evaluations, {} run(s).",
+        names.join(", "),
+        result.evaluations.len(),
+        result.runs
+    );
+    let _ = writeln!(
+        s,
+        "# Cost J = Σ_s ITSE_s(10 s)/{ITSE_SCALE:e} + (TV_s/{TOTAL_VARIATION_SCALE})² + 10·log10(1 + P_s/{POWER_SHARE_SCALE:e})"
+    );
+    let _ = writeln!(
+        s,
+        "# (P_s: u's power share above 50 Hz; not with sensor noise or a step in d) + saturated ticks after {SATURATION_FREE_S} s"
+    );
+    let _ = writeln!(
+        s,
+        "# (+ {DIVERGENCE_PENALTY:e}·(2 − completed fraction) if diverged); J = {} (before: {}).",
+        sci(result.best.cost),
+        sci(result.before.cost)
+    );
+    let _ = writeln!(
+        s,
+        "# {:<8} {:>10} {:>10} {:>10} {:>10} {:>6} {:>10} {:>10}",
+        "scenario", "ITSE(10s)", "ITSE(20s)", "TV(u)/s", "P>50Hz", "sat", "min ĝ", "cost"
+    );
+    for sc in &result.best.scores {
+        let _ = writeln!(
+            s,
+            "# {:<8} {:>10} {:>10} {:>10} {:>10} {:>6} {:>10} {:>10}{}",
+            sc.scenario.name(),
+            sci(sc.itse_10s),
+            sci(sc.itse_20s.unwrap_or(f64::NAN)),
+            sci(sc.u_total_variation_per_s),
+            sci(sc.u_power_share_above_50hz),
+            sc.saturated_ticks_after_0_5s,
+            sci(sc.min_g_hat),
+            sci(sc.cost),
+            sc.diverged
+                .as_ref()
+                .map(|d| format!("  DIVERGED: {d}"))
+                .unwrap_or_default()
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(s, "profile = \"tuned\"");
+    let _ = writeln!(s);
+    s.push_str(&body);
+    Ok(s)
+}
+
+/// Before and after, per scenario.
+pub fn before_after_table(result: &TuneResult) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "before → after, per scenario (projection and saturation on; sat = saturated ticks after {SATURATION_FREE_S} s)"
+    );
+    let _ = writeln!(
+        s,
+        "  {:<8} {:>10} {:>10}   {:>10} {:>10}   {:>10} {:>10}   {:>5} {:>5}   {:>10} {:>10}",
+        "scenario",
+        "ITSE10 bef",
+        "ITSE10 aft",
+        "TV/s bef",
+        "TV/s aft",
+        "P>50 bef",
+        "P>50 aft",
+        "sat b",
+        "sat a",
+        "cost bef",
+        "cost aft"
+    );
+    for (b, a) in result.before.scores.iter().zip(&result.best.scores) {
+        let mark = |x: &ScenarioScore| if x.diverged.is_some() { "!" } else { "" };
+        let _ = writeln!(
+            s,
+            "  {:<8} {:>10} {:>10}   {:>10} {:>10}   {:>10} {:>10}   {:>5} {:>5}   {:>10} {:>10}",
+            b.scenario.name(),
+            sci(b.itse_10s),
+            sci(a.itse_10s),
+            sci(b.u_total_variation_per_s),
+            sci(a.u_total_variation_per_s),
+            sci(b.u_power_share_above_50hz),
+            sci(a.u_power_share_above_50hz),
+            b.saturated_ticks_after_0_5s,
+            a.saturated_ticks_after_0_5s,
+            format!("{}{}", sci(b.cost), mark(b)),
+            format!("{}{}", sci(a.cost), mark(a)),
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  {:<8} {:>72} {:>10}",
+        "total J",
+        sci(result.before.cost),
+        sci(result.best.cost)
+    );
+    let names: Vec<String> = result
+        .parameters
+        .iter()
+        .zip(result.before.values.iter().zip(&result.best.values))
+        .map(|(p, (b, a))| format!("{p} {} → {}", short(*b), short(*a)))
+        .collect();
+    let _ = writeln!(s, "  {}", names.join(" · "));
+    s
+}
+
+fn short(v: f64) -> String {
+    format!("{v:.4}")
+}
+
+/// The evaluations on the front of nominal ITSE(10 s) against noisy total variation:
+/// robust in every scenario, no nominal saturation after 0.5 s, and no other such
+/// evaluation better in both. Sorted by noisy total variation.
+pub fn pareto_front(result: &TuneResult) -> Vec<&Evaluation> {
+    let point = |e: &Evaluation| -> Option<(f64, f64)> {
+        let nominal = e.score(Scenario::Nominal)?;
+        let noisy = e.score(Scenario::Noisy)?;
+        (e.robust() && nominal.saturated_ticks_after_0_5s == 0)
+            .then_some((noisy.u_total_variation_per_s, nominal.itse_10s))
+    };
+    let candidates: Vec<(&Evaluation, (f64, f64))> = result
+        .evaluations
+        .iter()
+        .filter_map(|e| point(e).map(|p| (e, p)))
+        .collect();
+    let mut front: Vec<(&Evaluation, (f64, f64))> = candidates
+        .iter()
+        .filter(|(_, (tv, itse))| {
+            !candidates
+                .iter()
+                .any(|(_, (tv2, itse2))| tv2 <= tv && itse2 <= itse && (tv2 < tv || itse2 < itse))
+        })
+        .copied()
+        .collect();
+    front.sort_by(|a, b| a.1 .0.total_cmp(&b.1 .0));
+    front.dedup_by(|a, b| a.1 == b.1);
+    front.into_iter().map(|(e, _)| e).collect()
+}
+
+/// The front as a table of about `rows` rows, spaced evenly in log(noisy TV), both ends
+/// and the chosen point kept.
+pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
+    let mut s = String::new();
+    if !result.scenarios.contains(&Scenario::Nominal)
+        || !result.scenarios.contains(&Scenario::Noisy)
+    {
+        let _ = writeln!(
+            s,
+            "trade-off: needs both the nominal and the noisy scenario (--scenarios)"
+        );
+        return s;
+    }
+    let front = pareto_front(result);
+    let _ = writeln!(
+        s,
+        "trade-off nominal ITSE(10 s) ↔ noisy TV(u)/s: {} non-dominated of {} evaluations (robust, no nominal saturation after {SATURATION_FREE_S} s; * = chosen)",
+        front.len(),
+        result.evaluations.len()
+    );
+    let names: Vec<String> = result
+        .parameters
+        .iter()
+        .map(|p| format!("{:>10}", p.name()))
+        .collect();
+    let _ = writeln!(
+        s,
+        "  {:>10} {:>12} {:>12} {:>10} {}",
+        "noisy TV/s",
+        "nominal ITSE",
+        "noisy ITSE",
+        "cost J",
+        names.join(" ")
+    );
+    let log_tv = |e: &Evaluation| {
+        e.score(Scenario::Noisy)
+            .map_or(0.0, |x| x.u_total_variation_per_s.max(1e-12).ln())
+    };
+    let mut picked: Vec<&Evaluation> = if front.len() <= rows || rows < 2 {
+        front.clone()
+    } else {
+        let (lo, hi) = (log_tv(front[0]), log_tv(front[front.len() - 1]));
+        let mut p: Vec<&Evaluation> = (0..rows)
+            .filter_map(|i| {
+                let target = lo + (hi - lo) * i as f64 / (rows - 1) as f64;
+                front
+                    .iter()
+                    .min_by(|a, b| {
+                        (log_tv(a) - target)
+                            .abs()
+                            .total_cmp(&(log_tv(b) - target).abs())
+                    })
+                    .copied()
+            })
+            .collect();
+        p.dedup_by(|a, b| std::ptr::eq(*a, *b));
+        p
+    };
+    if !picked.iter().any(|e| e.values == result.best.values) {
+        picked.push(&result.best);
+        picked.sort_by(|a, b| log_tv(a).total_cmp(&log_tv(b)));
+    }
+    for e in picked {
+        let nominal = e.score(Scenario::Nominal).map_or(f64::NAN, |x| x.itse_10s);
+        let noisy = e.score(Scenario::Noisy);
+        let values: Vec<String> = e
+            .values
+            .iter()
+            .map(|v| format!("{:>10}", short(*v)))
+            .collect();
+        let _ = writeln!(
+            s,
+            "{} {:>10} {:>12} {:>12} {:>10} {}",
+            if e.values == result.best.values {
+                "*"
+            } else {
+                " "
+            },
+            sci(noisy.map_or(f64::NAN, |x| x.u_total_variation_per_s)),
+            sci(nominal),
+            sci(noisy.map_or(f64::NAN, |x| x.itse_10s)),
+            sci(e.cost),
+            values.join(" ")
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_are_kept_to_four_significant_digits() {
+        assert_eq!(significant(3378.123456), 3378.0);
+        assert_eq!(significant(0.00123456), 0.001235);
+        assert_eq!(significant(25.8249), 25.82);
+    }
+
+    #[test]
+    fn parameters_and_scenarios_parse_by_their_names() {
+        for p in Parameter::ALL {
+            assert_eq!(p.name().parse::<Parameter>(), Ok(p));
+        }
+        assert!("k2".parse::<Parameter>().unwrap_err().contains("k1, r1"));
+        for s in Scenario::ALL {
+            assert_eq!(parse_scenario(s.name()), Ok(s));
+        }
+        assert!(parse_scenario("windy").is_err());
+    }
+
+    #[test]
+    fn a_width_parameter_scales_every_gaussian_of_its_basis() {
+        let mut config = Config::default();
+        let before = Parameter::StateWidth.get(&config);
+        Parameter::StateWidth.set(&mut config, 2.0 * before);
+        assert_eq!(Parameter::StateWidth.get(&config), 2.0 * before);
+        for input in &config.fuzzy.state_basis.inputs {
+            for t in &input.terms {
+                if let Membership::Gaussian { width, .. } = t.membership {
+                    assert!((width - 2.0 * before).abs() < 1e-15);
+                }
+            }
+        }
+        // The sigmoids of φ have no width; its one Gaussian (ZO) is scaled.
+        Parameter::SwitchingWidth.set(&mut config, 0.5);
+        assert_eq!(Parameter::SwitchingWidth.get(&config), 0.5);
+    }
+
+    #[test]
+    fn the_diff_keeps_only_changed_keys() {
+        let liu = to_table(&Config::default()).unwrap();
+        let mut c = Config::default();
+        c.controller.k1 = 7.0;
+        let d = diff(&to_table(&c).unwrap(), &liu);
+        assert_eq!(d.to_string().trim(), "[controller]\nk1 = 7.0");
+    }
+
+    #[test]
+    fn a_fallen_run_costs_more_than_any_run_that_stays_up() {
+        // Started at 1 rad with u clipped to ±0.001, gravity wins well within the second.
+        let mut config = Config::layered(Some("paper"), None).unwrap();
+        config.run.duration_s = 1.0;
+        config.plant.initial_angle_rad = 1.0;
+        config.controller.afsmc.saturation = true;
+        config.controller.afsmc.u_max = 1e-3;
+        let outcome = run_inprocess(&config, &AtomicBool::new(false)).unwrap();
+        let score = score_run(&config, &outcome);
+        assert!(outcome.fallen_at.is_some());
+        assert!(
+            score.diverged.as_deref().unwrap_or("").starts_with("fell"),
+            "{score:?}"
+        );
+        assert!(score.cost > DIVERGENCE_PENALTY);
+        // The bound of a run that stays within ±π/3 for 10 s: ITSE < 50·(π/3 + 0.1)².
+        let worst_itse = 50.0 * (std::f64::consts::FRAC_PI_3 + 0.1_f64).powi(2);
+        assert!(worst_itse / ITSE_SCALE < DIVERGENCE_PENALTY);
+    }
+}

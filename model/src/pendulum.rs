@@ -1,0 +1,476 @@
+//! The inverted pendulum (eqs. 29–31) as pure code: f, g, classical RK4 over one tick with
+//! u held (zero-order hold), disturbance and sensor-noise profiles, and the actuation rule
+//! (delay and fallback). The plant process, the in-process run and the tuner all use it.
+
+use nalgebra::Vector2;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use afsmc_common::time::tick_time_s;
+
+/// The pendulum's physical parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct PendulumParams {
+    /// g0, gravitational acceleration (m/s²).
+    pub gravity_m_s2: f64,
+    /// m, the pole's mass (kg).
+    pub pole_mass_kg: f64,
+    /// mc, the cart's mass (kg).
+    pub cart_mass_kg: f64,
+    /// l, half the pole's length (m).
+    pub half_length_m: f64,
+}
+
+impl Default for PendulumParams {
+    fn default() -> Self {
+        Self {
+            gravity_m_s2: 9.8,
+            pole_mass_kg: 0.1,
+            cart_mass_kg: 1.0,
+            half_length_m: 0.5,
+        }
+    }
+}
+
+impl PendulumParams {
+    /// f(x) and g(x) of eqs. (30)–(31) at angle x1 (rad) and rate x2 (rad/s).
+    pub fn f_and_g(&self, x1: f64, x2: f64) -> (f64, f64) {
+        let (sin, cos) = x1.sin_cos();
+        let total = self.cart_mass_kg + self.pole_mass_kg;
+        let s = self.half_length_m * (4.0 / 3.0 - self.pole_mass_kg * cos * cos / total);
+        let f = (self.gravity_m_s2 * sin
+            - self.pole_mass_kg * self.half_length_m * x2 * x2 * cos * sin / total)
+            / s;
+        let g = (cos / total) / s;
+        (f, g)
+    }
+
+    fn derivative(&self, x: &Vector2<f64>, u: f64, d: f64) -> Vector2<f64> {
+        let (f, g) = self.f_and_g(x[0], x[1]);
+        Vector2::new(x[1], f + g * u + d)
+    }
+}
+
+/// d(t) acting on x2'.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(
+    tag = "kind",
+    rename_all = "kebab-case",
+    rename_all_fields = "kebab-case",
+    deny_unknown_fields
+)]
+pub enum DisturbanceConfig {
+    #[default]
+    None,
+    /// d = amplitude·sin(ω·t).
+    Sine {
+        amplitude: f64,
+        angular_frequency_rad_s: f64,
+    },
+    /// d = amplitude for t ≥ start-s.
+    Step { amplitude: f64, start_s: f64 },
+    /// Gaussian noise through a first-order low-pass: stationary deviation `std`, cut-off in Hz.
+    Noise { std: f64, cutoff_hz: f64 },
+}
+
+/// Gaussian noise on the published state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct SensorNoiseConfig {
+    pub angle_std_rad: f64,
+    pub rate_std_rad_s: f64,
+}
+
+/// The plant's action when the control due for a tick is missing or not finite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FallbackPolicy {
+    /// Hold the last applied u.
+    Hold,
+    /// Apply u = 0.
+    Zero,
+}
+
+/// Everything the simulated pendulum needs to start: its parameters, x(0), the integrator
+/// and the disturbance and sensor models. The configuration's `[plant]` table maps onto it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantSetup {
+    pub model: PendulumParams,
+    /// x1(0) (rad) and x2(0) (rad/s).
+    pub initial_angle_rad: f64,
+    pub initial_rate_rad_s: f64,
+    /// RK4 steps per tick.
+    pub rk4_substeps: u32,
+    pub disturbance: DisturbanceConfig,
+    pub sensor_noise: SensorNoiseConfig,
+}
+
+impl Default for PlantSetup {
+    /// The paper's run: x(0) = [π/60, 0], one RK4 step per tick, no disturbance or noise.
+    fn default() -> Self {
+        Self {
+            model: PendulumParams::default(),
+            initial_angle_rad: std::f64::consts::PI / 60.0,
+            initial_rate_rad_s: 0.0,
+            rk4_substeps: 1,
+            disturbance: DisturbanceConfig::None,
+            sensor_noise: SensorNoiseConfig::default(),
+        }
+    }
+}
+
+/// d(t) acting on x2' (rad/s²).
+#[derive(Clone, Debug)]
+pub struct Disturbance {
+    config: DisturbanceConfig,
+    rng: ChaCha8Rng,
+    /// Band-limited noise: the filtered value held over the current tick.
+    noise: f64,
+    noise_pole: f64,
+}
+
+impl Disturbance {
+    fn new(config: DisturbanceConfig, period_ns: u64, seed: u64) -> Self {
+        let period_s = period_ns as f64 / 1e9;
+        let noise_pole = match config {
+            DisturbanceConfig::Noise { cutoff_hz, .. } => {
+                (-2.0 * std::f64::consts::PI * cutoff_hz * period_s).exp()
+            }
+            _ => 0.0,
+        };
+        Self {
+            config,
+            rng: ChaCha8Rng::seed_from_u64(seed).tap_stream(1),
+            noise: 0.0,
+            noise_pole,
+        }
+    }
+
+    /// Draws the next tick's noise value (first-order low-pass of white noise, scaled so
+    /// its stationary standard deviation is `std`). Called once per tick.
+    fn next_tick(&mut self) {
+        if let DisturbanceConfig::Noise { std, .. } = self.config {
+            let w: f64 = StandardNormal.sample(&mut self.rng);
+            let a = self.noise_pole;
+            self.noise = a * self.noise + (1.0 - a * a).sqrt() * std * w;
+        }
+    }
+
+    /// d at time t (s) within the current tick.
+    pub fn at(&self, t: f64) -> f64 {
+        match self.config {
+            DisturbanceConfig::None => 0.0,
+            DisturbanceConfig::Sine {
+                amplitude,
+                angular_frequency_rad_s,
+            } => amplitude * (angular_frequency_rad_s * t).sin(),
+            DisturbanceConfig::Step { amplitude, start_s } => {
+                if t >= start_s {
+                    amplitude
+                } else {
+                    0.0
+                }
+            }
+            DisturbanceConfig::Noise { .. } => self.noise,
+        }
+    }
+}
+
+trait TapStream {
+    fn tap_stream(self, stream: u64) -> Self;
+}
+impl TapStream for ChaCha8Rng {
+    fn tap_stream(mut self, stream: u64) -> Self {
+        self.set_stream(stream);
+        self
+    }
+}
+
+/// Gaussian noise added to the published state, seeded.
+#[derive(Clone, Debug)]
+struct SensorNoise {
+    config: SensorNoiseConfig,
+    rng: ChaCha8Rng,
+}
+
+impl SensorNoise {
+    fn measure(&mut self, x: &Vector2<f64>) -> Vector2<f64> {
+        if self.config.angle_std_rad == 0.0 && self.config.rate_std_rad_s == 0.0 {
+            return *x;
+        }
+        let n1: f64 = StandardNormal.sample(&mut self.rng);
+        let n2: f64 = StandardNormal.sample(&mut self.rng);
+        Vector2::new(
+            x[0] + self.config.angle_std_rad * n1,
+            x[1] + self.config.rate_std_rad_s * n2,
+        )
+    }
+}
+
+/// What the plant knows at tick k, before it integrates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantSample {
+    /// Tick index.
+    pub k: u64,
+    /// t_k = k·T (s), from the integer k.
+    pub t: f64,
+    /// The true state [x1 (rad), x2 (rad/s)].
+    pub x: [f64; 2],
+    /// The state as published (with sensor noise where configured).
+    pub measured: [f64; 2],
+    /// f(x) and g(x) of the true state with the plant's own parameters.
+    pub f: f64,
+    pub g: f64,
+    /// d(t_k).
+    pub d: f64,
+}
+
+/// The simulated pendulum, stepped one tick at a time.
+#[derive(Clone, Debug)]
+pub struct PendulumPlant {
+    params: PendulumParams,
+    x: Vector2<f64>,
+    k: u64,
+    period_ns: u64,
+    substeps: u32,
+    disturbance: Disturbance,
+    sensor: SensorNoise,
+}
+
+impl PendulumPlant {
+    /// A plant at x(0) of `config`, ticking at `period_ns`; `seed` drives every random draw.
+    pub fn new(config: &PlantSetup, period_ns: u64, seed: u64) -> Self {
+        Self {
+            params: config.model,
+            x: Vector2::new(config.initial_angle_rad, config.initial_rate_rad_s),
+            k: 0,
+            period_ns,
+            substeps: config.rk4_substeps,
+            disturbance: Disturbance::new(config.disturbance, period_ns, seed),
+            sensor: SensorNoise {
+                config: config.sensor_noise,
+                rng: ChaCha8Rng::seed_from_u64(seed).tap_stream(2),
+            },
+        }
+    }
+
+    /// The current tick index.
+    pub fn tick(&self) -> u64 {
+        self.k
+    }
+
+    /// The sample of the current tick. Draws the tick's random values: call once per tick.
+    pub fn sample(&mut self) -> PlantSample {
+        let t = tick_time_s(self.k, self.period_ns);
+        self.disturbance.next_tick();
+        let measured = self.sensor.measure(&self.x);
+        let (f, g) = self.params.f_and_g(self.x[0], self.x[1]);
+        PlantSample {
+            k: self.k,
+            t,
+            x: [self.x[0], self.x[1]],
+            measured: [measured[0], measured[1]],
+            f,
+            g,
+            d: self.disturbance.at(t),
+        }
+    }
+
+    /// Integrates over [kT, (k+1)T] with `u` held, by classical RK4 in `substeps` steps.
+    pub fn advance(&mut self, u: f64) {
+        let t0 = tick_time_s(self.k, self.period_ns);
+        let h = self.period_ns as f64 / 1e9 / f64::from(self.substeps);
+        let p = &self.params;
+        let d = &self.disturbance;
+        let mut x = self.x;
+        for i in 0..self.substeps {
+            let t = t0 + f64::from(i) * h;
+            let k1 = p.derivative(&x, u, d.at(t));
+            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, d.at(t + h / 2.0));
+            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, d.at(t + h / 2.0));
+            let k4 = p.derivative(&(x + k3 * h), u, d.at(t + h));
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        }
+        self.x = x;
+        self.k += 1;
+    }
+}
+
+/// Decides the u the plant integrates at each tick: the actuation delay (`timing.delay-ticks`) and the fallback for a control that is missing or not finite.
+#[derive(Clone, Copy, Debug)]
+pub struct Actuation {
+    delay_ticks: u32,
+    fallback: FallbackPolicy,
+    last_applied: f64,
+    /// With one tick of delay: the answer to the previous tick, if it came.
+    pending: Option<f64>,
+}
+
+/// Result of [`Actuation::apply`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Applied {
+    /// The u integrated over this tick.
+    pub u: f64,
+    /// The control due for this tick was missing: the fallback was applied.
+    pub missed: bool,
+    /// The control due was not finite: refused, the fallback was applied.
+    pub refused: bool,
+}
+
+impl Actuation {
+    pub fn new(delay_ticks: u32, fallback: FallbackPolicy) -> Self {
+        Self {
+            delay_ticks,
+            fallback,
+            last_applied: 0.0,
+            pending: None,
+        }
+    }
+
+    fn fallback_u(&self) -> f64 {
+        match self.fallback {
+            FallbackPolicy::Hold => self.last_applied,
+            FallbackPolicy::Zero => 0.0,
+        }
+    }
+
+    /// The u to apply at tick `k` given the control answering seq `k` (`None` if none came).
+    pub fn apply(&mut self, k: u64, answer: Option<f64>) -> Applied {
+        let due = if self.delay_ticks == 0 {
+            answer
+        } else {
+            let due = if k == 0 { Some(0.0) } else { self.pending };
+            self.pending = answer;
+            due
+        };
+        self.apply_due(due)
+    }
+
+    /// The u to apply given the control due now (the answer to tick k − delay-ticks), for a
+    /// plant that collects the delayed answer itself.
+    pub fn apply_due(&mut self, due: Option<f64>) -> Applied {
+        let applied = match due {
+            Some(u) if u.is_finite() => Applied {
+                u,
+                missed: false,
+                refused: false,
+            },
+            Some(_) => Applied {
+                u: self.fallback_u(),
+                missed: false,
+                refused: true,
+            },
+            None => Applied {
+                u: self.fallback_u(),
+                missed: true,
+                refused: false,
+            },
+        };
+        self.last_applied = applied.u;
+        applied
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn f_and_g_at_known_states() {
+        let p = PendulumParams::default();
+        // Upright at rest: f = 0, g = (1/1.1) / (0.5·(4/3 − 0.1/1.1)).
+        let (f, g) = p.f_and_g(0.0, 0.0);
+        assert_eq!(f, 0.0);
+        let s = 0.5 * (4.0 / 3.0 - 0.1 / 1.1);
+        assert!((g - (1.0 / 1.1) / s).abs() < 1e-15);
+        // x1 = π/6, x2 = 1: by hand.
+        let (sin, cos) = ((PI / 6.0).sin(), (PI / 6.0).cos());
+        let s = 0.5 * (4.0 / 3.0 - 0.1 * cos * cos / 1.1);
+        let f_hand = (9.8 * sin - 0.1 * 0.5 * cos * sin / 1.1) / s;
+        let (f, g) = p.f_and_g(PI / 6.0, 1.0);
+        assert!((f - f_hand).abs() < 1e-12);
+        assert!((g - cos / 1.1 / s).abs() < 1e-15);
+        // Numbers by hand: S = 0.5·(4/3 − 0.075/1.1) = 0.632576,
+        // f = (4.9 − 0.019682)/S = 7.7150, g = 0.866025/1.1/S = 1.2446.
+        assert!((f - 7.7150).abs() < 1e-4, "{f}");
+        assert!((g - 1.2446).abs() < 1e-4, "{g}");
+    }
+
+    #[test]
+    fn rk4_of_free_fall_matches_a_fine_integration() {
+        let config = PlantSetup::default();
+        let mut coarse = PendulumPlant::new(&config, 1_000_000, 1);
+        let mut fine_cfg = config;
+        fine_cfg.rk4_substeps = 50;
+        let mut fine = PendulumPlant::new(&fine_cfg, 1_000_000, 1);
+        for _ in 0..300 {
+            coarse.sample();
+            fine.sample();
+            coarse.advance(0.0);
+            fine.advance(0.0);
+        }
+        assert!((coarse.x[0] - fine.x[0]).abs() < 1e-10);
+        // It falls away from upright.
+        assert!(coarse.x[0] > config.initial_angle_rad);
+    }
+
+    #[test]
+    fn delay_zero_applies_this_ticks_answer_and_falls_back_on_a_miss() {
+        let mut a = Actuation::new(0, FallbackPolicy::Hold);
+        assert_eq!(a.apply(0, Some(1.5)).u, 1.5);
+        let miss = a.apply(1, None);
+        assert!(miss.missed);
+        assert_eq!(miss.u, 1.5);
+        let refused = a.apply(2, Some(f64::NAN));
+        assert!(refused.refused);
+        assert_eq!(refused.u, 1.5);
+        let mut z = Actuation::new(0, FallbackPolicy::Zero);
+        z.apply(0, Some(2.0));
+        assert_eq!(z.apply(1, None).u, 0.0);
+    }
+
+    #[test]
+    fn delay_one_applies_the_previous_answer_and_zero_first() {
+        let mut a = Actuation::new(1, FallbackPolicy::Hold);
+        assert_eq!(a.apply(0, Some(1.0)).u, 0.0);
+        assert_eq!(a.apply(1, Some(2.0)).u, 1.0);
+        assert_eq!(a.apply(2, None).u, 2.0);
+        let late = a.apply(3, Some(4.0));
+        assert!(late.missed);
+        assert_eq!(late.u, 2.0);
+        assert_eq!(a.apply(4, Some(5.0)).u, 4.0);
+    }
+
+    #[test]
+    fn seeded_noise_is_reproducible() {
+        let config = PlantSetup {
+            sensor_noise: SensorNoiseConfig {
+                angle_std_rad: 1e-4,
+                rate_std_rad_s: 1e-4,
+            },
+            disturbance: DisturbanceConfig::Noise {
+                std: 0.5,
+                cutoff_hz: 20.0,
+            },
+            ..PlantSetup::default()
+        };
+        let run = |seed| {
+            let mut p = PendulumPlant::new(&config, 1_000_000, seed);
+            (0..10)
+                .map(|_| {
+                    let s = p.sample();
+                    p.advance(0.0);
+                    (s.measured, s.d)
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(run(1), run(1));
+        assert_ne!(run(1), run(2));
+        let first = run(1)[0];
+        assert_ne!(first.0[0], config.initial_angle_rad);
+    }
+}
