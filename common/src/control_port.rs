@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 
 use crate::iox::{self, IpcError, ServiceKind, Wake};
 use crate::plant_port::send_telemetry;
-use crate::services::InstanceServices;
+use crate::services::{InstanceServices, PeerPin};
 use crate::wire::{ControlInput, ControllerStatus, ControllerTelemetry, PlantState, ServiceNames};
 
 /// The controller's end of an instance's services.
@@ -29,6 +29,8 @@ pub struct ControlPort {
     control_notifier: Notifier<ipc::Service>,
     telemetry: Publisher<ipc::Service, ControllerTelemetry, ()>,
     status: Publisher<ipc::Service, ControllerStatus, ()>,
+    /// The plant's state publisher, pinned at its first state.
+    plant: PeerPin,
     // Declared last: dropped after every port.
     services: InstanceServices,
 }
@@ -46,6 +48,7 @@ impl ControlPort {
             telemetry: iox::publisher(&services.controller_telemetry, &n.controller_telemetry)?,
             status: iox::publisher(&services.controller_status, &n.controller_status)?,
             names: n,
+            plant: PeerPin::default(),
             services,
         })
     }
@@ -57,9 +60,15 @@ impl ControlPort {
         wake
     }
 
-    /// The next state sample received, oldest first.
-    pub fn receive_state(&self) -> Result<Option<PlantState>, IpcError> {
-        iox::receive(&self.state, &self.names.state)
+    /// The next state sample received, oldest first, and whether it came from the plant
+    /// pinned at its first state (false: a foreign publisher's, never to be used).
+    pub fn receive_state(&mut self) -> Result<Option<(PlantState, bool)>, IpcError> {
+        let Some((state, from)) = iox::receive_from(&self.state, &self.names.state)? else {
+            return Ok(None);
+        };
+        let service = &self.services.state;
+        let admitted = self.plant.admit(from, || iox::publisher_ids(service));
+        Ok(Some((state, admitted)))
     }
 
     /// Publishes a control and wakes the plant.

@@ -12,6 +12,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
@@ -21,10 +22,13 @@ use iceoryx2::service::port_factory::event::PortFactory as EventService;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
 
-/// Shared-memory names start with this (in /dev/shm).
+/// Shared-memory names start with this, then the Unix user id and `_` (in /dev/shm).
 pub const SHM_PREFIX: &str = "afsmc_";
-/// iceoryx2's node and service files live here.
-pub const ROOT_PATH: &str = "/tmp/afsmc-iox2/";
+/// Without `$XDG_RUNTIME_DIR`, iceoryx2's node and service files live in this folder
+/// followed by the Unix user id (`/tmp/afsmc-iox2-0/` for root).
+pub const ROOT_PATH: &str = "/tmp/afsmc-iox2-";
+/// The folder under `$XDG_RUNTIME_DIR` when it is set.
+pub const RUNTIME_SUBDIR: &str = "afsmc-iox2";
 /// Depth of the state and control buffers (the newest sample is what counts).
 pub const SAMPLE_BUFFER: usize = 16;
 /// Depth of the telemetry buffers: over a second at the highest lockstep rate measured.
@@ -79,6 +83,16 @@ pub enum IpcError {
         #[source]
         source: Cause,
     },
+    /// The folder or a shared-memory file this user's processes use is not this user's
+    /// alone: another user could read, replace or truncate it.
+    #[error("refusing to use {path}: {why}")]
+    Unsafe { path: String, why: String },
+    /// The instance already has a process in this role, or the port's one place is taken.
+    #[error(
+        "{what} is already in use by process {holders}: stop that process first, or use \
+         another --instance"
+    )]
+    Taken { what: String, holders: String },
     /// Sending or receiving failed.
     #[error("{operation} on {service:?} failed")]
     Transfer {
@@ -123,18 +137,119 @@ impl IpcError {
     }
 }
 
-/// The iceoryx2 configuration every afsmc process uses (never a file in the working folder).
+fn euid() -> u32 {
+    // SAFETY: geteuid(2) has no preconditions.
+    unsafe { libc::geteuid() }
+}
+
+/// The shared-memory prefix of this Unix user's processes: `afsmc_<uid>_`.
+pub fn shm_prefix() -> String {
+    format!("{SHM_PREFIX}{}_", euid())
+}
+
+/// The folder of iceoryx2's node and service files for this Unix user:
+/// `$XDG_RUNTIME_DIR/afsmc-iox2/` when that is set, else `/tmp/afsmc-iox2-<uid>/`.
+pub fn root_path() -> std::path::PathBuf {
+    match std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
+        Some(dir) => std::path::Path::new(&dir).join(RUNTIME_SUBDIR),
+        None => std::path::PathBuf::from(format!("{ROOT_PATH}{}", euid())),
+    }
+}
+
+/// Creates the root folder 0700 if it is missing, then checks that it is a folder (not a
+/// link), owned by this user, and that no other user may read or write it. Another user
+/// can create the folder first in /tmp; it is then refused, never used.
+pub fn check_root() -> Result<std::path::PathBuf, IpcError> {
+    use std::os::unix::fs::{DirBuilderExt as _, MetadataExt as _};
+    let root = root_path();
+    let unsafe_root = |why: String| IpcError::Unsafe {
+        path: root.display().to_string(),
+        why,
+    };
+    match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(unsafe_root(format!("cannot create it: {e}"))),
+    }
+    let meta = std::fs::symlink_metadata(&root)
+        .map_err(|e| unsafe_root(format!("cannot inspect it: {e}")))?;
+    if !meta.file_type().is_dir() {
+        return Err(unsafe_root(
+            "it is not a folder (a link or a file stands there); remove it".into(),
+        ));
+    }
+    if meta.uid() != euid() {
+        return Err(unsafe_root(format!(
+            "it belongs to user id {}, this process runs as {}; an instance can only be \
+             joined by processes of the user that owns it, and no other user's folder is \
+             used (remove it, or set XDG_RUNTIME_DIR to a folder of your own)",
+            meta.uid(),
+            euid()
+        )));
+    }
+    if meta.mode() & 0o077 != 0 {
+        return Err(unsafe_root(format!(
+            "its mode is {:o}: other users may read or write it; it must be 700 \
+             (chmod 700 it, or remove it)",
+            meta.mode() & 0o777
+        )));
+    }
+    Ok(root)
+}
+
+/// This user's shared-memory files in /dev/shm: refuses any that another user owns (they
+/// could be swapped or truncated under a run), and makes this user's own 0600 (iceoryx2
+/// creates its node-id file 0666).
+fn guard_shared_memory() -> Result<(), IpcError> {
+    use std::os::unix::fs::{MetadataExt as _, PermissionsExt as _};
+    let prefix = shm_prefix();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Ok(());
+    };
+    for entry in entries.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with(&prefix) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.uid() != euid() || !meta.file_type().is_file() {
+            return Err(IpcError::Unsafe {
+                path: path.display().to_string(),
+                why: format!(
+                    "it carries this user's prefix {prefix} but belongs to user id {} (or is \
+                     not a plain file); remove it",
+                    meta.uid()
+                ),
+            });
+        }
+        if meta.mode() & 0o077 != 0 {
+            let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
+        }
+    }
+    Ok(())
+}
+
+/// The iceoryx2 configuration every afsmc process uses (never a file in the working
+/// folder): this user's prefix and root folder.
 pub fn iceoryx_config() -> Result<Config, IpcError> {
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::try_from(SHM_PREFIX).map_err(|e| IpcError::Config {
-        what: "the shared-memory prefix",
-        source: Box::new(e),
-    })?;
-    cfg.global
-        .set_root_path(&Path::try_from(ROOT_PATH).map_err(|e| IpcError::Config {
+    cfg.global.prefix =
+        FileName::try_from(shm_prefix().as_str()).map_err(|e| IpcError::Config {
+            what: "the shared-memory prefix",
+            source: Box::new(e),
+        })?;
+    let mut root = root_path().display().to_string();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    cfg.global.set_root_path(
+        &Path::try_from(root.as_str()).map_err(|e| IpcError::Config {
             what: "the root folder",
             source: Box::new(e),
-        })?);
+        })?,
+    );
     Ok(cfg)
 }
 
@@ -147,6 +262,8 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
 /// [`create_node`] for any iceoryx2 service variant (the bridge uses the thread-safe one).
 pub fn create_node_of<S: Service>(name: &str) -> Result<Node<S>, IpcError> {
     set_log_level_from_env_or(LogLevel::Warn);
+    check_root()?;
+    guard_shared_memory()?;
     let cfg = iceoryx_config()?;
     let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
         name: name.into(),
@@ -163,23 +280,28 @@ pub fn create_node_of<S: Service>(name: &str) -> Result<Node<S>, IpcError> {
             hint: access_hint(),
             source: Box::new(e),
         })
+        .inspect(|_| {
+            // The node-id file appears with the first node: make it this user's alone.
+            let _ = guard_shared_memory();
+        })
 }
 
 /// Why a node can fail to be created when iceoryx2 only says "InternalError": its root
 /// folder belongs to another Unix user (it is 0750, its shared memory 0600).
 fn access_hint() -> String {
     use std::os::unix::fs::MetadataExt as _;
-    let Ok(meta) = std::fs::metadata(ROOT_PATH) else {
+    let root = root_path();
+    let Ok(meta) = std::fs::metadata(&root) else {
         return String::new();
     };
-    // SAFETY: geteuid(2) has no preconditions.
-    let me = unsafe { libc::geteuid() };
-    if meta.uid() == me || me == 0 {
+    let me = euid();
+    if meta.uid() == me {
         return String::new();
     }
     format!(
-        ": {ROOT_PATH} belongs to user id {}, this process runs as {me}: an instance can only be \
+        ": {} belongs to user id {}, this process runs as {me}: an instance can only be \
          joined by processes of the user that owns it",
+        root.display(),
         meta.uid()
     )
 }
@@ -246,14 +368,16 @@ where
         .publish_subscribe::<T>()
         .history_size(0);
     let builder = match kind {
+        // One publisher each (the plant's state, the controller's control, each one's
+        // status): a second plant or controller cannot attach (docs/faults.md, security).
         ServiceKind::Sample => builder
             .subscriber_max_buffer_size(SAMPLE_BUFFER)
-            .max_publishers(4)
+            .max_publishers(1)
             .max_subscribers(4)
             .enable_safe_overflow(true),
         ServiceKind::Telemetry => builder
             .subscriber_max_buffer_size(TELEMETRY_BUFFER)
-            .max_publishers(2)
+            .max_publishers(1)
             .max_subscribers(2)
             .enable_safe_overflow(false),
     };
@@ -298,7 +422,79 @@ where
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::DiscardData)
         .create()
-        .map_err(|e| IpcError::port("publisher", name, e))
+        .map_err(|e| {
+            // The service admits one publisher: name who holds it.
+            let holders = publisher_pids(service);
+            if matches!(e, PublisherCreateError::ExceedsMaxSupportedPublishers)
+                && !holders.is_empty()
+            {
+                IpcError::Taken {
+                    what: format!("the one publisher of {name:?}"),
+                    holders: holders.join(", "),
+                }
+            } else {
+                IpcError::port("publisher", name, e)
+            }
+        })
+}
+
+/// The process ids of the publishers now on `service`.
+pub fn publisher_pids<S: Service, T>(service: &PubSubService<S, T, ()>) -> Vec<String>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let mut pids = Vec::new();
+    service.dynamic_config().list_publishers(|d| {
+        if let Ok(pid) = d.node_id.pid::<S>() {
+            pids.push(pid.value().to_string());
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
+
+/// The unique ids of the publishers now on `service` (to pin a peer, or re-pin a
+/// restarted one).
+pub fn publisher_ids<S: Service, T>(service: &PubSubService<S, T, ()>) -> Vec<u128>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let mut ids = Vec::new();
+    service.dynamic_config().list_publishers(|d| {
+        ids.push(d.publisher_id.value());
+        CallbackProgression::Continue
+    });
+    ids
+}
+
+/// The pid of a live node named exactly `name`, if one runs (a dead one is cleaned).
+pub fn live_node_pid(name: &str) -> Option<u32> {
+    let cfg = iceoryx_config().ok()?;
+    let mut found = None;
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        match state {
+            NodeState::Alive(v) => {
+                if let Some(d) = v.details() {
+                    if d.name().as_str() == name {
+                        found = Some(d.process_id().value() as u32);
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+            NodeState::Dead(v) => {
+                let is_it = v
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == name);
+                if is_it {
+                    let _ = v.try_remove_stale_resources();
+                }
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    });
+    found
 }
 
 /// Opens (or creates) the service `name` and a subscriber on it: the pair every reader
@@ -371,6 +567,20 @@ pub fn notify<S: Service>(notifier: &Notifier<S>, name: &str) -> Result<(), IpcE
         .notify()
         .map(|_| ())
         .map_err(|e| IpcError::transfer("notify", name, e))
+}
+
+/// Takes the next sample a subscriber holds, copied out, with its publisher's unique id.
+pub fn receive_from<S: Service, T>(
+    subscriber: &Subscriber<S, T, ()>,
+    name: &str,
+) -> Result<Option<(T, u128)>, IpcError>
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
+{
+    subscriber
+        .receive()
+        .map(|sample| sample.map(|s| (*s, s.header().publisher_id().value())))
+        .map_err(|e| IpcError::transfer("receive", name, e))
 }
 
 /// Takes the next sample a subscriber holds, copied out.

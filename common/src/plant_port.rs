@@ -100,7 +100,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubSer
 
 use crate::flags;
 use crate::iox::{self, IpcError, ServiceKind};
-use crate::services::InstanceServices;
+use crate::services::{InstanceServices, PeerPin};
 use crate::wire::{
     ControlInput, PlantState, PlantStatus, PlantTelemetry, ServiceNames, WIRE_VERSION,
 };
@@ -177,6 +177,8 @@ pub struct ControlCounters {
     pub safe_state: u64,
     /// Controls whose layout version differs.
     pub wrong_version: u64,
+    /// Controls from a publisher other than the pinned controller (never applied).
+    pub foreign: u64,
 }
 
 /// The plant's end of an instance's services.
@@ -197,6 +199,8 @@ pub struct PlantPort {
     /// `delay-ticks` = 1 the answer to k can arrive while the plant looks for k − 1.
     early: Option<(ControlInput, u64)>,
     pub counters: ControlCounters,
+    /// The controller's control publisher, pinned at its first control.
+    controller: PeerPin,
     // Declared last: dropped after every port.
     services: InstanceServices,
 }
@@ -225,6 +229,7 @@ impl PlantPort {
             answered: None,
             early: None,
             counters: ControlCounters::default(),
+            controller: PeerPin::default(),
             services,
         })
     }
@@ -317,10 +322,14 @@ impl PlantPort {
             Some(_) => self.counters.late += 1,
             None => {}
         }
-        while let Some(input) = iox::receive(&self.control, &self.names.control)? {
+        while let Some((input, from)) = iox::receive_from(&self.control, &self.names.control)? {
             let received_ns = iox::monotonic_ns();
             let kept = self.early.map(|(e, _)| e.seq);
-            if input.wire_version != WIRE_VERSION {
+            let control = &self.services.control;
+            if !self.controller.admit(from, || iox::publisher_ids(control)) {
+                // Not the controller pinned at the handshake: never applied.
+                self.counters.foreign += 1;
+            } else if input.wire_version != WIRE_VERSION {
                 self.counters.wrong_version += 1;
             } else if input.flags & flags::SAFE_STATE != 0 {
                 self.counters.safe_state += 1;

@@ -33,7 +33,15 @@ pub fn apply(config: &RealtimeConfig) -> Vec<String> {
     // loop wants its deadline, not a batch.
     // SAFETY: PR_SET_TIMERSLACK takes one integer argument (nanoseconds).
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
-    if config.pin_cpu {
+    // cpu_set_t holds CPU_SETSIZE CPUs; CPU_SET past it would index out of bounds.
+    let set_size = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    if config.pin_cpu && config.cpu >= set_size {
+        refused.push(format!(
+            "cannot pin to CPU {} (realtime.cpu): beyond the {set_size} CPUs an affinity mask \
+             holds; running unpinned",
+            config.cpu
+        ));
+    } else if config.pin_cpu {
         // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it.
         let rc = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();

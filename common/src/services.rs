@@ -30,8 +30,17 @@ pub struct InstanceServices {
 
 impl InstanceServices {
     /// Creates the node `node_name` and opens (or creates) every service of `instance`.
+    /// A node of that name that still runs (a second plant, controller or launcher of the
+    /// same instance) is refused, naming its pid; one left by a dead process is cleaned.
     pub fn open(node_name: &str, instance: &str) -> Result<Self, IpcError> {
         let names = ServiceNames::new(instance);
+        if let Some(pid) = iox::live_node_pid(node_name) {
+            let role = node_name.split('-').next().unwrap_or("a process");
+            return Err(IpcError::Taken {
+                what: format!("the {role} of instance {instance:?}"),
+                holders: pid.to_string(),
+            });
+        }
         let node = iox::create_node(node_name)?;
         let sample = ServiceKind::Sample;
         let telemetry = ServiceKind::Telemetry;
@@ -97,5 +106,60 @@ impl ObserverPort {
             )?,
             services,
         })
+    }
+}
+
+/// The one publisher a side listens to on a service, pinned at the first sample it takes:
+/// a sample from any other publisher is foreign (counted by the caller, never used). A
+/// restarted peer is a new publisher: it is pinned in turn once the pinned one has left
+/// the service and the new one is the one there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PeerPin {
+    pinned: Option<u128>,
+}
+
+impl PeerPin {
+    /// Whether a sample from publisher `id` may be used. `publishers` lists the ids now
+    /// on the service; it is asked only when `id` is not the pinned one.
+    pub fn admit(&mut self, id: u128, publishers: impl FnOnce() -> Vec<u128>) -> bool {
+        match self.pinned {
+            None => {
+                self.pinned = Some(id);
+                true
+            }
+            Some(p) if p == id => true,
+            Some(p) => {
+                let now = publishers();
+                if !now.contains(&p) && now.contains(&id) {
+                    self.pinned = Some(id);
+                    true
+                } else {
+                    false
+                }
+            }
+        }
+    }
+
+    /// The pinned publisher, once one was seen.
+    pub fn pinned(&self) -> Option<u128> {
+        self.pinned
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_publisher_is_foreign_and_a_restarted_one_is_pinned_once_the_first_left() {
+        let mut pin = PeerPin::default();
+        assert!(pin.admit(1, Vec::new));
+        assert!(pin.admit(1, || unreachable!("not asked for the pinned one")));
+        // 2 appears while 1 is still there: foreign.
+        assert!(!pin.admit(2, || vec![1, 2]));
+        assert_eq!(pin.pinned(), Some(1));
+        // 1 has gone and 2 is the publisher now: a restarted peer.
+        assert!(pin.admit(2, || vec![2]));
+        assert!(!pin.admit(1, || vec![2]), "the old one is not taken back");
     }
 }

@@ -113,7 +113,7 @@ pub struct PlantTelemetry {
 /// `afsmc/<instance>/status/controller` (the newest sample is what counts).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/ControllerStatus/v1")]
+#[type_name("afsmc/ControllerStatus/v2")]
 pub struct ControllerStatus {
     /// The controller process (a restarted one has another pid).
     pub pid: u32,
@@ -142,6 +142,11 @@ pub struct ControllerStatus {
     /// of one tick, ns.
     pub telemetry_publish_ns_total: u64,
     pub telemetry_publish_ns_max: u64,
+    /// States from a publisher other than the plant pinned at the handshake: counted,
+    /// never answered or adapted on.
+    pub foreign_samples: u64,
+    /// States whose period differs from this controller's (also counted in `rejected`).
+    pub wrong_period: u64,
 }
 
 /// The plant's counters, published at least once a second and at exit on
@@ -153,7 +158,9 @@ pub struct PlantStatus {
     pub pid: u32,
     pub wire_version: u32,
     pub final_status: u32,
-    pub reserved: u32,
+    /// Controls from a publisher other than the controller pinned at the handshake:
+    /// counted, never applied.
+    pub foreign_controls: u32,
     pub epoch: u64,
     /// Ticks run so far (the last seq + 1).
     pub ticks: u64,
@@ -232,7 +239,7 @@ mod tests {
         assert_eq!(size_of::<ControlInput>(), 48);
         assert_eq!(size_of::<ControllerTelemetry>(), 120);
         assert_eq!(size_of::<PlantTelemetry>(), 104);
-        assert_eq!(size_of::<ControllerStatus>(), 120);
+        assert_eq!(size_of::<ControllerStatus>(), 136);
         assert_eq!(size_of::<PlantStatus>(), 112);
         assert_eq!(align_of::<PlantState>(), 8);
         assert_eq!(std::mem::offset_of!(PlantState, flags), 56);

@@ -238,6 +238,9 @@ pub struct SupervisionConfig {
     pub restart_backoff_ms: u64,
     /// Give up after this many restarts of one child.
     pub max_restarts: u32,
+    /// Realtime: a plant that records no tick for this long has stalled, and a controller
+    /// that misses every deadline for this long has too; either ends the run, named (ms).
+    pub stall_timeout_ms: u64,
 }
 
 impl Default for SupervisionConfig {
@@ -245,6 +248,7 @@ impl Default for SupervisionConfig {
         Self {
             restart: false,
             restart_backoff_ms: 100,
+            stall_timeout_ms: 2_000,
             max_restarts: 5,
         }
     }

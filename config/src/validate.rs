@@ -30,11 +30,17 @@ impl Config {
             "from 10000 (100 kHz) to 1000000000 (1 Hz)",
         );
         let r = &self.run;
+        // The launcher keeps every tick's row until the run ends: the run must fit.
+        let max_duration_s = max_run_duration_s(t.period_ns);
         check(
-            positive(r.duration_s) && r.duration_s <= 1e6,
+            positive(r.duration_s) && r.duration_s <= max_duration_s,
             "run.duration-s",
             r.duration_s.to_string(),
-            "a number of seconds > 0 and at most 1e6",
+            &format!(
+                "a number of seconds > 0 and at most {max_duration_s:.0} (at this period, the \
+                 rows of a longer run do not fit the {} GiB a run may keep; split it, or soak)",
+                ROW_MEMORY_BYTES >> 30
+            ),
         );
         check(
             t.control_deadline_ns > 0 && t.control_deadline_ns <= t.period_ns,
@@ -58,30 +64,45 @@ impl Config {
             "0 or 1",
         );
         check(
-            t.startup_timeout_ms > 0,
-            "timing.startup-timeout-ms",
-            t.startup_timeout_ms.to_string(),
-            "> 0",
+            t.watchdog_ns <= MAX_WAIT_MS * 1_000_000,
+            "timing.watchdog-ns",
+            t.watchdog_ns.to_string(),
+            "at most one day (86400000000000 ns)",
         );
-        check(
-            t.lockstep_timeout_ms > 0,
-            "timing.lockstep-timeout-ms",
-            t.lockstep_timeout_ms.to_string(),
-            "> 0",
-        );
+        for (key, v) in [
+            ("timing.startup-timeout-ms", t.startup_timeout_ms),
+            ("timing.lockstep-timeout-ms", t.lockstep_timeout_ms),
+            ("plant.external-timeout-ms", self.plant.external_timeout_ms),
+        ] {
+            check(
+                v > 0 && v <= MAX_WAIT_MS,
+                key,
+                v.to_string(),
+                "> 0 and at most 86400000 (one day: waits are converted to ns and added to the \
+                 clock, which a longer one would overflow)",
+            );
+        }
 
         let rf = &self.reference;
+        // A reference beyond the fallen angle can only fail the run; one above the tick's
+        // Nyquist frequency π/T is not sampled at all.
         check(
-            rf.amplitude_rad.is_finite(),
+            rf.amplitude_rad.is_finite() && rf.amplitude_rad.abs() <= self.limits.fallen_angle_rad,
             "reference.amplitude-rad",
             rf.amplitude_rad.to_string(),
-            "a finite number",
+            &format!(
+                "a finite number with |A| at most limits.fallen-angle-rad = {}",
+                self.limits.fallen_angle_rad
+            ),
         );
+        let nyquist = PI / (t.period_ns as f64 / 1e9);
         check(
-            non_negative(rf.angular_frequency_rad_s),
+            non_negative(rf.angular_frequency_rad_s) && rf.angular_frequency_rad_s <= nyquist,
             "reference.angular-frequency-rad-s",
             rf.angular_frequency_rad_s.to_string(),
-            "a finite number >= 0",
+            &format!(
+                "a finite number >= 0 and at most π/T = {nyquist:.1} rad/s (Nyquist of the tick)"
+            ),
         );
 
         let c = &self.controller;
@@ -306,6 +327,61 @@ impl Config {
                 );
             }
         }
+        let cpus = online_cpus();
+        check(
+            !self.realtime.pin_cpu || self.realtime.cpu < cpus,
+            "realtime.cpu",
+            self.realtime.cpu.to_string(),
+            &format!("a CPU of this machine: 0 to {}", cpus.saturating_sub(1)),
+        );
+        let so = &self.soak;
+        for (key, v) in [
+            ("soak.lateness-p99-budget-us", so.lateness_p99_budget_us),
+            ("soak.round-trip-p99-budget-us", so.round_trip_p99_budget_us),
+            (
+                "soak.misses-per-million-budget",
+                so.misses_per_million_budget,
+            ),
+        ] {
+            check(non_negative(v), key, v.to_string(), "a finite number >= 0");
+        }
+        let sv = &self.supervision;
+        check(
+            sv.restart_backoff_ms <= 60_000,
+            "supervision.restart-backoff-ms",
+            sv.restart_backoff_ms.to_string(),
+            "at most 60000 (it doubles at each restart)",
+        );
+        check(
+            sv.max_restarts <= 20,
+            "supervision.max-restarts",
+            sv.max_restarts.to_string(),
+            "at most 20 (the back-off doubles at each one: 2^20 times the first)",
+        );
+        check(
+            sv.stall_timeout_ms > 0 && sv.stall_timeout_ms <= MAX_WAIT_MS,
+            "supervision.stall-timeout-ms",
+            sv.stall_timeout_ms.to_string(),
+            "> 0 and at most 86400000 (one day)",
+        );
+        let fa = &self.faults;
+        for (key, v) in [
+            ("faults.stall-controller-ms", fa.stall_controller_ms),
+            ("faults.stall-plant-ms", fa.stall_plant_ms),
+        ] {
+            check(
+                v <= 60_000,
+                key,
+                v.to_string(),
+                "at most 60000 (one minute)",
+            );
+        }
+        check(
+            fa.delay_control_us <= 1_000_000,
+            "faults.delay-control-us",
+            fa.delay_control_us.to_string(),
+            "at most 1000000 (one second)",
+        );
         check(
             self.realtime.fifo_priority <= 99,
             "realtime.fifo-priority",
@@ -357,12 +433,83 @@ impl Config {
             format!("{:?}", self.profile),
             "a built-in profile name",
         );
+        // Every other number: finite and of a magnitude the law, the integrator and the
+        // figures survive (below).
+        let named: Vec<String> = bad.iter().map(|i| i.key.clone()).collect();
+        for (key, v) in floats(self) {
+            let in_range = v.is_finite() && v.abs() <= MAX_MAGNITUDE;
+            if !in_range && !named.contains(&key) {
+                bad.push(Invalid {
+                    key,
+                    value: v.to_string(),
+                    allowed: format!(
+                        "a finite number of magnitude at most {MAX_MAGNITUDE:e} (the law \
+                         multiplies up to three configured numbers and the state per tick; \
+                         beyond this the product leaves f64's range within a run)"
+                    ),
+                });
+            }
+        }
         if bad.is_empty() {
             Ok(())
         } else {
             Err(ConfigError::Invalid(bad))
         }
     }
+}
+
+/// The largest magnitude of any configured real number: three of them multiplied by a
+/// state of at most 1e3 and summed over 1e8 ticks stay below 1e27·1e3·1e8 = 1e38, far
+/// inside f64's 1.8e308, so no gain, rate or limit can overflow u, θ or the integrals.
+pub const MAX_MAGNITUDE: f64 = 1e9;
+
+/// The longest wait (startup, lockstep, external-plant timeouts), ms: one day.
+pub const MAX_WAIT_MS: u64 = 86_400_000;
+
+/// The memory a run's rows may take: the launcher keeps about 400 bytes per tick (the two
+/// telemetry rows and the joined row) until it writes them at the end.
+pub const ROW_MEMORY_BYTES: u64 = 16 << 30;
+
+const BYTES_PER_TICK: u64 = 400;
+
+/// The longest run whose rows fit [`ROW_MEMORY_BYTES`] at `period_ns`.
+pub fn max_run_duration_s(period_ns: u64) -> f64 {
+    (ROW_MEMORY_BYTES / BYTES_PER_TICK) as f64 * period_ns as f64 / 1e9
+}
+
+/// The CPUs this machine has online (at least 1).
+fn online_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Every real number of the configuration, with its key path.
+fn floats(config: &Config) -> Vec<(String, f64)> {
+    fn walk(path: &str, value: &toml::Value, out: &mut Vec<(String, f64)>) {
+        match value {
+            toml::Value::Float(v) => out.push((path.to_string(), *v)),
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    walk(&p, v, out);
+                }
+            }
+            toml::Value::Array(a) => {
+                for (i, v) in a.iter().enumerate() {
+                    walk(&format!("{path}[{i}]"), v, out);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    if let Ok(value) = toml::Value::try_from(config) {
+        walk("", &value, &mut out);
+    }
+    out
 }
 
 fn check_model(check: &mut impl FnMut(bool, &str, String, &str), prefix: &str, m: &PendulumParams) {

@@ -33,12 +33,6 @@ pub enum DaemonError {
     Build(#[from] BuildError),
     #[error(transparent)]
     Checkpoint(#[from] checkpoint::CheckpointError),
-    /// The plant ticks at another period than this controller is configured for.
-    #[error(
-        "the plant's period is {plant_ns} ns but this controller is configured for {ours_ns} ns \
-         (timing.period-ns); refusing to run"
-    )]
-    PeriodMismatch { plant_ns: u64, ours_ns: u64 },
 }
 
 const STATUS_INTERVAL_NS: u64 = 1_000_000_000;
@@ -64,7 +58,7 @@ pub fn run(
     config: &Config,
     stop: &AtomicBool,
 ) -> Result<ControllerStatus, DaemonError> {
-    let port = ControlPort::open(instance)?;
+    let mut port = ControlPort::open(instance)?;
 
     let mut tick = ControlTick::new(
         AnyController::from_config(config)?,
@@ -102,6 +96,8 @@ pub fn run(
     let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
     let faults = &config.faults;
     let mut last: Option<(u64, u64)> = None;
+    // Rejected samples of the current epoch since the last accepted one.
+    let mut rejected_in_gap = 0u64;
     let mut safe = false;
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
     let mut next_status_ns = iox::monotonic_ns();
@@ -134,7 +130,12 @@ pub fn run(
         let wake_ns = iox::monotonic_ns();
 
         let mut count = 0;
-        while let Some(sample) = port.receive_state()? {
+        while let Some((sample, from_plant)) = port.receive_state()? {
+            if !from_plant {
+                // Not the plant pinned at its first state: counted, never used.
+                status.foreign_samples += 1;
+                continue;
+            }
             if count == batch.len() {
                 status.skipped_stale += 1;
                 batch.copy_within(1.., 0);
@@ -181,14 +182,30 @@ pub fn run(
             .filter(|(s, _)| s.epoch == sample.epoch)
             .count() as u64;
 
-        if sample.period_ns != config.timing.period_ns {
-            return Err(DaemonError::PeriodMismatch {
-                plant_ns: sample.period_ns,
-                ours_ns: config.timing.period_ns,
-            });
+        // Validate, then believe: nothing of a sample (seq, epoch, period) is taken into
+        // the loop's state before the whole sample is found valid. A rejected sample
+        // changes nothing but its counters (and is recorded, flagged, in telemetry).
+        let period_ok = sample.period_ns == config.timing.period_ns;
+        let observation = if sample.wire_version == WIRE_VERSION && period_ok {
+            tick.validate(sample.seq, sample.x1_rad, sample.x2_rad_s)
+        } else {
+            None
+        };
+        if !period_ok {
+            status.wrong_period += 1;
+            if status.wrong_period == 1 {
+                tracing::warn!(
+                    plant_period_ns = sample.period_ns,
+                    our_period_ns = config.timing.period_ns,
+                    "a state of another period: the plant ticks at {} ns, this controller is \
+                     configured for {} ns (timing.period-ns); such states are counted and \
+                     never answered",
+                    sample.period_ns,
+                    config.timing.period_ns
+                );
+            }
         }
-        // Sequence checks within an epoch: never answer an old or repeated sample.
-        match last {
+        let in_sequence = match last {
             Some((epoch, seq)) if epoch == sample.epoch => {
                 if sample.seq == seq {
                     status.duplicates += 1;
@@ -198,18 +215,30 @@ pub fn run(
                     status.out_of_order += 1;
                     continue;
                 }
-                status.lost += (sample.seq - seq - 1).saturating_sub(passed_over);
+                Some(sample.seq - seq - 1)
             }
-            Some(_) => {
-                status.epoch_changes += 1;
-                tracing::info!(
-                    epoch = sample.epoch,
-                    "a new plant epoch: the plant restarted"
-                );
+            _ => None,
+        };
+        if observation.is_some() {
+            match (in_sequence, last) {
+                (Some(gap), _) => {
+                    // Passed-over and rejected samples of the gap were received, not lost.
+                    status.lost += gap.saturating_sub(passed_over + rejected_in_gap);
+                }
+                (None, Some(_)) => {
+                    status.epoch_changes += 1;
+                    tracing::info!(
+                        epoch = sample.epoch,
+                        "a new plant epoch: the plant restarted"
+                    );
+                }
+                (None, None) => {}
             }
-            None => {}
+            rejected_in_gap = 0;
+            last = Some((sample.epoch, sample.seq));
+        } else if in_sequence.is_some() {
+            rejected_in_gap += 1;
         }
-        last = Some((sample.epoch, sample.seq));
 
         let mut row = ControllerTelemetry {
             epoch: sample.epoch,
@@ -229,12 +258,7 @@ pub fn run(
             flags: flags::REJECTED_STATE,
             wire_version: WIRE_VERSION,
         };
-        // The controller's half of the tick (afsmc_model::tick): validate, then step.
-        let observation = if sample.wire_version == WIRE_VERSION {
-            tick.validate(sample.seq, sample.x1_rad, sample.x2_rad_s)
-        } else {
-            None
-        };
+        // The controller's half of the tick (afsmc_model::tick): validated above, now step.
         if observation.is_some() {
             if safe {
                 safe = false;

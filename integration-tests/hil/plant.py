@@ -77,7 +77,7 @@ class PlantTelemetry(ctypes.Structure):
 
 class PlantStatus(ctypes.Structure):
     """afsmc/PlantStatus/v1 (§3.6): the plant's counters, every second and at exit."""
-    _fields_ = [("pid", U32), ("wire_version", U32), ("final_status", U32), ("reserved", U32),
+    _fields_ = [("pid", U32), ("wire_version", U32), ("final_status", U32), ("foreign_controls", U32),
                 ("epoch", U64), ("ticks", U64), ("deadline_misses", U64),
                 ("skipped_ticks", U64), ("duplicate_controls", U64), ("late_controls", U64),
                 ("other_epoch_controls", U64), ("safe_state_controls", U64),
@@ -100,9 +100,15 @@ DEADLINE_MISS, CONTROL_REFUSED, FALLEN = 1 << 16, 1 << 17, 1 << 18
 SKIPPED_TICK, INJECTED_FAULT = 1 << 19, 1 << 20
 
 # §1–2: the iceoryx2 configuration and the options of every service.
-PREFIX, ROOT_PATH = "afsmc_", "/tmp/afsmc-iox2/"
-SAMPLE = {"buffer": 16, "publishers": 4, "subscribers": 4, "safe_overflow": True}
-TELEMETRY = {"buffer": 131_072, "publishers": 2, "subscribers": 2, "safe_overflow": False}
+# Per Unix user: the prefix carries the user id, the root is $XDG_RUNTIME_DIR/afsmc-iox2/
+# when that is set, else /tmp/afsmc-iox2-<uid>/ (the Rust processes create and check it).
+PREFIX = f"afsmc_{os.geteuid()}_"
+ROOT_PATH = (os.path.join(os.environ["XDG_RUNTIME_DIR"], "afsmc-iox2") + "/"
+             if os.environ.get("XDG_RUNTIME_DIR") else f"/tmp/afsmc-iox2-{os.geteuid()}/")
+# One publisher per service: the plant's state, the controller's control, each status and
+# telemetry stream has exactly one, so no second plant or controller can attach.
+SAMPLE = {"buffer": 16, "publishers": 1, "subscribers": 4, "safe_overflow": True}
+TELEMETRY = {"buffer": 131_072, "publishers": 1, "subscribers": 2, "safe_overflow": False}
 EVENT_PORTS = 4
 
 now_ns = time.monotonic_ns  # CLOCK_MONOTONIC, the clock the Rust processes use

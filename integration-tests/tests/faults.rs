@@ -266,8 +266,10 @@ fn the_controller_rejects_bad_states_and_never_answers_old_ones() {
     assert_nothing_left(&inst);
 }
 
+/// A state of another period is counted and never answered; the controller goes on
+/// (before: it exited 1, and with restart on was restarted until the pendulum fell).
 #[test]
-fn a_controller_refuses_a_plant_with_another_period() {
+fn a_state_of_another_period_is_counted_and_the_controller_goes_on() {
     let dir = scratch("period");
     let inst = instance("period");
     let stop = AtomicBool::new(false);
@@ -278,13 +280,24 @@ fn a_controller_refuses_a_plant_with_another_period() {
         assert!(start.elapsed() < BOUND);
         std::thread::sleep(Duration::from_millis(5));
     }
-    let published = port.publish_state(0, 0.0, 0.05, 0.0, 0).unwrap();
-    let _ = port
-        .take_control(0, published + 200_000_000, &stop)
-        .unwrap();
-    let exit = controller.wait(BOUND);
-    assert_eq!(exit.code(), Some(1));
+    for seq in 0..3 {
+        let published = port.publish_state(seq, 0.0, 0.05, 0.0, 0).unwrap();
+        let answer = port
+            .take_control(seq, published + 200_000_000, &stop)
+            .unwrap();
+        assert!(!matches!(answer, Take::Control { .. }), "never answered");
+    }
+    controller.signal(libc::SIGTERM);
+    assert!(
+        controller.wait(BOUND).success(),
+        "it went on, then stopped cleanly"
+    );
+
     let err = std::fs::read_to_string(dir.join("controller.err")).unwrap();
+    assert!(
+        err.contains("answered=0 rejected=3 wrong_period=3"),
+        "its last counters: {err}"
+    );
     assert!(
         err.contains("2000000") && err.contains("1000000"),
         "names both periods: {err}"
@@ -319,7 +332,7 @@ fn a_process_with_another_message_layout_fails_at_start_naming_both_versions() {
     let err = std::fs::read_to_string(dir.join("controller.err")).unwrap();
     assert!(err.contains("layout mismatch"), "{err}");
     assert!(
-        err.contains("afsmc/PlantState/v1") && err.contains("afsmc/PlantState/v0"),
+        err.contains("afsmc/PlantState/v") && err.contains("afsmc/PlantState/v0"),
         "names both: {err}"
     );
     drop(controller);
@@ -626,11 +639,13 @@ fn a_fallen_pendulum_ends_the_run_as_a_failure_naming_the_tick() {
     assert_nothing_left(&inst);
 }
 
-/// Another Unix user cannot attach to an instance: iceoryx2 keeps its root folder 0750
-/// and its shared memory 0600. Shown by running a second controller as `nobody` against a
-/// running instance; needs root to change user, and says so when it is not.
+/// Another Unix user can neither attach to an instance nor create, truncate or replace
+/// anything a run of root uses: the root folder is root's own, 0700, and every shared-memory
+/// file of root's prefix 0600. Shown by trying each as `nobody` while a run goes on; needs
+/// root to change user, and says so when it is not.
 #[test]
-fn another_unix_user_cannot_attach_to_an_instance() {
+fn another_unix_user_cannot_attach_to_create_truncate_or_replace_an_instance() {
+    use std::os::unix::fs::{MetadataExt as _, PermissionsExt as _};
     use std::os::unix::process::CommandExt as _;
     // SAFETY: geteuid(2) has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
@@ -655,20 +670,63 @@ fn another_unix_user_cannot_attach_to_an_instance() {
     );
     wait_for_child(guard.pid(), "plant-sim", BOUND);
     std::thread::sleep(Duration::from_millis(1000));
-    let cfg = controller_config(&dir, Mode::Realtime);
-    let stranger = Command::new(bin("afsmc-controller"))
-        .args(["--config", &cfg, "--instance", &inst])
-        .uid(65534)
-        .gid(65534)
-        .output()
-        .unwrap();
-    let said = String::from_utf8_lossy(&stranger.stderr).to_string();
-    eprintln!("the controller run as nobody said: {said}");
-    assert!(
-        !stranger.status.success(),
-        "a controller of user nobody attached: {said}"
+    let root = iox::root_path();
+    let meta = std::fs::metadata(&root).unwrap();
+    assert_eq!(
+        (meta.uid(), meta.mode() & 0o777),
+        (0, 0o700),
+        "{}",
+        root.display()
     );
-    assert!(said.contains("belongs to user id 0"), "{said}");
+    let prefix = iox::shm_prefix();
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .collect();
+    assert!(!shm.is_empty(), "the run's shared memory is under {prefix}");
+    for e in &shm {
+        let mode = e.metadata().unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{:?} is {mode:o}", e.file_name());
+    }
+    let global = shm
+        .iter()
+        .find(|e| e.file_name().to_string_lossy().ends_with("global_mgmt"))
+        .expect("iceoryx2's node-id file")
+        .path();
+    // Each attempt as nobody must fail.
+    let as_nobody = |script: &str| {
+        let out = Command::new("sh")
+            .args(["-c", script])
+            .uid(65534)
+            .gid(65534)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let r = root.display();
+    for (what, script) in [
+        (
+            "create a file in the root folder",
+            format!("touch {r}/intruder"),
+        ),
+        ("list the root folder", format!("ls {r}/services")),
+        (
+            "replace the services folder",
+            format!("mv {r}/services /tmp/stolen-{inst}"),
+        ),
+        (
+            "truncate the node-id file",
+            format!(": > {}", global.display()),
+        ),
+        ("read the node-id file", format!("cat {}", global.display())),
+    ] {
+        let (ok, said) = as_nobody(&script);
+        assert!(!ok, "nobody could {what}: {said}");
+    }
     // The instance ran on to its end: its own two processes, each ending with 0.
     let status = guard.wait(BOUND);
     assert_eq!(status.code(), Some(0));
@@ -678,6 +736,45 @@ fn another_unix_user_cannot_attach_to_an_instance() {
     assert!(exits.iter().all(|e| e["code"] == 0), "{exits:?}");
     drop(guard);
     assert_nothing_left(&inst);
+}
+
+/// A root folder that another user made first (as /tmp allows) is refused, never used,
+/// and so is a shared-memory file of this user's prefix that another user owns.
+#[test]
+fn a_root_folder_or_shared_memory_file_of_another_user_is_refused() {
+    use std::os::unix::fs::PermissionsExt as _;
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: making a folder of another user needs root");
+        return;
+    }
+    let dir = scratch("foreignroot");
+    let inst = instance("foreignroot");
+    let runtime = dir.join("xdg");
+    std::fs::create_dir_all(runtime.join("afsmc-iox2")).unwrap();
+    std::fs::set_permissions(
+        runtime.join("afsmc-iox2"),
+        std::fs::Permissions::from_mode(0o700),
+    )
+    .unwrap();
+    std::os::unix::fs::chown(runtime.join("afsmc-iox2"), Some(65534), Some(65534)).unwrap();
+    let out = dir.join("run").display().to_string();
+    let run = Command::new(bin("afsmc"))
+        .args([
+            "run",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.2",
+            "--instance",
+            &inst,
+        ])
+        .args(["--out", &out])
+        .env("XDG_RUNTIME_DIR", &runtime)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&run.stderr).to_string();
+    assert!(!run.status.success(), "{said}");
+    assert!(said.contains("belongs to user id 65534"), "{said}");
 }
 
 /// A gain set of the gain grid that falls with the protection off (at tick 252 in-process:

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::flags;
 use afsmc_common::iox::{self, IpcError};
-use afsmc_common::services::ObserverPort;
+use afsmc_common::services::{ObserverPort, PeerPin};
 use afsmc_common::time::{tick_count, tick_time_s};
 use afsmc_common::wire::{
     ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
@@ -97,6 +97,12 @@ struct Collected {
     last: Option<(u64, u64)>,
     /// Plant rows missing (gaps in seq within an epoch, or an epoch not starting at 0).
     lost_rows: u64,
+    /// Telemetry rows from a publisher other than the pinned plant or controller.
+    foreign_rows: u64,
+    /// When the last new plant row came in.
+    last_row_at: Instant,
+    /// The first tick of the current run of consecutive deadline misses.
+    misses_since: Option<u64>,
     /// The first tick the plant flagged the pendulum fallen.
     fallen_at: Option<u64>,
     /// Counts and events, when no rows are kept.
@@ -112,6 +118,12 @@ impl Collected {
             _ => {}
         }
         self.last = Some((p.epoch, p.seq));
+        self.last_row_at = Instant::now();
+        if p.flags & flags::DEADLINE_MISS == 0 {
+            self.misses_since = None;
+        } else if self.misses_since.is_none() {
+            self.misses_since = Some(p.seq);
+        }
         if p.flags & flags::FALLEN != 0 && self.fallen_at.is_none() {
             self.fallen_at = Some(p.seq);
         }
@@ -354,6 +366,26 @@ impl Supervised {
     }
 }
 
+/// A child never outlives the launcher: the kernel sends it SIGTERM when the launcher
+/// dies, even by SIGKILL (PR_SET_PDEATHSIG), so no orphan keeps driving an instance. The
+/// children are started from the launcher's main thread, whose end is the process's end.
+fn die_with_launcher(command: &mut Command) {
+    use std::os::unix::process::CommandExt as _;
+    let launcher = std::process::id();
+    // SAFETY: the closure runs in the child between fork and exec and calls only
+    // async-signal-safe functions (prctl, getppid, _exit).
+    unsafe {
+        command.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            // The launcher died before the prctl took effect: leave at once.
+            if libc::getppid() as u32 != launcher {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
 /// What the launcher starts: one of the workspace's daemons, or `plant.command`.
 enum Program {
     Daemon(PathBuf),
@@ -385,6 +417,7 @@ fn spawn(
             c
         }
     };
+    die_with_launcher(&mut command);
     command
         .arg("--config")
         .arg(config_path)
@@ -498,6 +531,7 @@ impl BridgeChild {
             source,
         })?;
         let mut command = Command::new(binary);
+        die_with_launcher(&mut command);
         command
             .args(["run", "--side", "controller", "--config"])
             .arg(config_path)
@@ -577,6 +611,7 @@ pub fn run_two_process(
     let controller_status_rx = &observer.controller_status;
     let plant_status_rx = &observer.plant_status;
     let plant_service = &observer.services.plant_telemetry;
+    let controller_service = &observer.services.controller_telemetry;
 
     let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
         let (program, log) = match (name, &plant_program) {
@@ -637,15 +672,33 @@ pub fn run_two_process(
         timing: LoopTiming::new(realtime, config.timing.period_ns),
         last: None,
         lost_rows: 0,
+        foreign_rows: 0,
+        last_row_at: Instant::now(),
+        misses_since: None,
         fallen_at: None,
         faults: Faults::default(),
     };
-    let drain = |c: &mut Collected| {
-        while let Ok(Some(s)) = plant_rx.receive() {
-            c.add_plant(&s);
+    // Telemetry is taken only from the plant's and the controller's pinned publishers: a
+    // row from any other is counted and never recorded.
+    let mut plant_pin = PeerPin::default();
+    let mut controller_pin = PeerPin::default();
+    let plant_names = ServiceNames::new(instance);
+    let mut drain = |c: &mut Collected| {
+        while let Ok(Some((s, from))) = iox::receive_from(plant_rx, &plant_names.plant_telemetry) {
+            if plant_pin.admit(from, || iox::publisher_ids(plant_service)) {
+                c.add_plant(&s);
+            } else {
+                c.foreign_rows += 1;
+            }
         }
-        while let Ok(Some(s)) = controller_rx.receive() {
-            c.add_controller(&s);
+        while let Ok(Some((s, from))) =
+            iox::receive_from(controller_rx, &plant_names.controller_telemetry)
+        {
+            if controller_pin.admit(from, || iox::publisher_ids(controller_service)) {
+                c.add_controller(&s);
+            } else {
+                c.foreign_rows += 1;
+            }
         }
         while let Ok(Some(s)) = controller_status_rx.receive() {
             c.board.controller.insert(s.pid, *s);
@@ -749,6 +802,39 @@ pub fn run_two_process(
             *child = start_child(name)?;
             continue;
         }
+        // Liveness (realtime): a plant that records nothing, or a controller that answers
+        // nothing in time, for supervision.stall-timeout-ms ends the run, named.
+        let stall = Duration::from_millis(sv.stall_timeout_ms);
+        if realtime && last_tick.is_some() {
+            let stalled = if collected.last_row_at.elapsed() >= stall {
+                Some(format!(
+                    "the plant (pid {}) stalled: no tick recorded for {} ms after tick {} \
+                     (supervision.stall-timeout-ms)",
+                    plant.pid,
+                    sv.stall_timeout_ms,
+                    last_tick.unwrap_or(0)
+                ))
+            } else {
+                collected.misses_since.and_then(|from| {
+                    let missed = last_tick.unwrap_or(from).saturating_sub(from) + 1;
+                    (missed * config.timing.period_ns >= sv.stall_timeout_ms * 1_000_000).then(
+                        || {
+                            format!(
+                                "the controller (pid {}) stalled: every deadline missed from tick \
+                             {from} on, {missed} ticks (supervision.stall-timeout-ms = {} ms)",
+                                controller.pid, sv.stall_timeout_ms
+                            )
+                        },
+                    )
+                })
+            };
+            if let Some(why) = stalled {
+                tracing::error!("{why}");
+                faults.event(last_tick.unwrap_or(0), event_kind::STALL, why.clone());
+                failure.get_or_insert(why);
+                break;
+            }
+        }
         if last_progress.elapsed() >= Duration::from_secs(5) {
             last_progress = Instant::now();
             let done = last_tick.unwrap_or(0);
@@ -834,6 +920,11 @@ pub fn run_two_process(
         }
     }
     faults.safe_state_entries = collected.board.controller_sum(|c| c.safe_state_entries);
+    // The controller's own counts, exactly (rows of rejected samples need not join).
+    faults.rejected_samples = collected.board.controller_sum(|c| c.rejected);
+    faults.foreign_samples = collected.board.controller_sum(|c| c.foreign_samples)
+        + collected.board.plant_sum(|p| u64::from(p.foreign_controls))
+        + collected.foreign_rows;
     let mut timing = loop_timing.timing(probe.as_ref().map(|p| &p.lateness));
     timing.lost_telemetry_rows = lost_rows;
     timing.lost_samples = collected.board.controller_sum(|c| c.lost);

@@ -96,6 +96,8 @@ pub mod event_kind {
     pub const CHILD_EXIT: &str = "child-exit";
     pub const INTERRUPTED: &str = "interrupted";
     pub const INJECTED_FAULT: &str = "injected-fault";
+    /// A child alive but not doing its part (supervision.stall-timeout-ms).
+    pub const STALL: &str = "stall";
 }
 
 /// One entry of `faults.events`.
@@ -124,6 +126,9 @@ pub struct ChildExit {
 pub struct Faults {
     pub safe_state_entries: u64,
     pub rejected_samples: u64,
+    /// Samples from a publisher other than the pinned plant or controller, counted by
+    /// whoever received them (controller, plant, launcher) and never used.
+    pub foreign_samples: u64,
     pub projection_active_ticks: u64,
     pub saturated_ticks: u64,
     pub basis_underflow_ticks: u64,
@@ -231,6 +236,7 @@ impl Faults {
     /// Adds what `other` counted, and its events (keeping the first few of each kind).
     pub fn merge(&mut self, other: Faults) {
         self.rejected_samples += other.rejected_samples;
+        self.foreign_samples += other.foreign_samples;
         self.projection_active_ticks += other.projection_active_ticks;
         self.saturated_ticks += other.saturated_ticks;
         self.basis_underflow_ticks += other.basis_underflow_ticks;
@@ -321,9 +327,6 @@ pub struct Report {
     pub config: serde_json::Value,
 }
 
-/// The version of the wire layout (docs/wire.md).
-pub const WIRE_VERSION: u32 = 1;
-
 impl Report {
     /// Assembles the report of a run from its rows.
     pub fn new(
@@ -337,7 +340,7 @@ impl Report {
         Report {
             schema: "afsmc-report/1",
             version: env!("CARGO_PKG_VERSION"),
-            wire_version: WIRE_VERSION,
+            wire_version: afsmc_common::wire::WIRE_VERSION,
             seed: config.run.seed,
             profile: config.profile.clone(),
             scenario: config.run.scenario.name(),

@@ -268,7 +268,7 @@ impl Counts {
             pid: std::process::id(),
             wire_version: WIRE_VERSION,
             final_status: u32::from(final_status),
-            reserved: 0,
+            foreign_controls: port.counters.foreign.min(u64::from(u32::MAX)) as u32,
             epoch: port.epoch(),
             ticks,
             deadline_misses: self.misses,

@@ -64,6 +64,8 @@ fn main() -> ExitCode {
         tracing::info!(
             answered = c.answered,
             rejected = c.rejected,
+            wrong_period = c.wrong_period,
+            foreign_samples = c.foreign_samples,
             lost = c.lost,
             duplicates = c.duplicates,
             out_of_order = c.out_of_order,
