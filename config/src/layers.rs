@@ -177,6 +177,28 @@ impl Config {
                     rate_std_rad_s: 1e-4,
                 }
             }
+            Scenario::Pole => {
+                self.plant.model.pole_mass_kg = 0.5;
+                self.plant.model.half_length_m = 0.3;
+            }
+            Scenario::Rig => {
+                self.plant.model.cart_mass_kg = 10.5;
+                self.plant.model.pole_mass_kg = 5.0;
+                self.plant.model.half_length_m = 0.3;
+                // gymnasium's InvertedPendulum: ctrlrange ±3 with gear 100.
+                self.plant.actuator_u_max = 300.0;
+            }
+            Scenario::Encoder => {
+                self.plant.sensor = SensorConfig {
+                    encoder_counts_per_rev: 4096,
+                    rate_measured: false,
+                };
+                // The plant sends no rate: the controller estimates it from the angle
+                // (unless the configuration already chose an estimator).
+                if self.controller.rate_estimate.kind == RateEstimatorKind::Measured {
+                    self.controller.rate_estimate.kind = RateEstimatorKind::Levant;
+                }
+            }
         }
     }
 

@@ -10,7 +10,8 @@ pub use afsmc_common::fuzzy::{paper_state_basis, paper_switching_basis, BasisSpe
 pub use afsmc_common::limits::StateLimits;
 pub use afsmc_common::realtime::RealtimeConfig;
 pub use afsmc_model::{
-    DisturbanceConfig, FallbackPolicy, PendulumParams, PlantSetup, Reference, SensorNoiseConfig,
+    DisturbanceConfig, FallbackPolicy, PendulumParams, PlantSetup, RateEstimateConfig,
+    RateEstimatorKind, Reference, SensorConfig, SensorNoiseConfig,
 };
 
 /// The whole configuration of a run.
@@ -84,10 +85,32 @@ pub enum Scenario {
     Step,
     Heavy,
     Noisy,
+    /// A pole the controller was not derived for: 0.5 kg, half-length 0.3 m.
+    Pole,
+    /// A rig the size of gymnasium's InvertedPendulum: cart 10.5 kg, pole 5 kg,
+    /// half-length 0.3 m, its actuator limited to ±300 N at the plant.
+    Rig,
+    /// An angle encoder of 4096 counts per revolution and no rate measurement.
+    Encoder,
 }
 
 impl Scenario {
-    pub const ALL: [Scenario; 5] = [
+    /// Every scenario.
+    pub const ALL: [Scenario; 8] = [
+        Scenario::Nominal,
+        Scenario::Sine,
+        Scenario::Step,
+        Scenario::Heavy,
+        Scenario::Noisy,
+        Scenario::Pole,
+        Scenario::Rig,
+        Scenario::Encoder,
+    ];
+
+    /// The five on the plant the paper's law was derived for (the nominal plant, its
+    /// disturbances and sensor noise, the heavier pole of `heavy`): what `afsmc tune`
+    /// weighs by default and the `tuned` profile was made for.
+    pub const PAPER_PLANT: [Scenario; 5] = [
         Scenario::Nominal,
         Scenario::Sine,
         Scenario::Step,
@@ -102,6 +125,9 @@ impl Scenario {
             Scenario::Step => "step",
             Scenario::Heavy => "heavy",
             Scenario::Noisy => "noisy",
+            Scenario::Pole => "pole",
+            Scenario::Rig => "rig",
+            Scenario::Encoder => "encoder",
         }
     }
 }
@@ -201,6 +227,8 @@ pub struct ControllerConfig {
     pub checkpoint_file: String,
     /// A restarted controller resumes from the checkpoint (of the same instance), or starts fresh.
     pub resume_from_checkpoint: bool,
+    /// The rate the law is given: the measured x2, or an estimate from the angle.
+    pub rate_estimate: RateEstimateConfig,
     pub afsmc: AfsmcConfig,
     pub smc: SmcConfig,
 }
@@ -214,6 +242,7 @@ impl Default for ControllerConfig {
             after_safe_state: AfterSafeState::Keep,
             checkpoint_file: String::new(),
             resume_from_checkpoint: true,
+            rate_estimate: RateEstimateConfig::default(),
             afsmc: AfsmcConfig::default(),
             smc: SmcConfig::default(),
         }
@@ -307,6 +336,8 @@ pub struct AfsmcConfig {
     pub theta_max: f64,
     pub saturation: bool,
     pub u_max: f64,
+    /// |u_k − u_(k−1)| at most this (N per tick); 0: no rate limit.
+    pub u_rate_max_per_tick: f64,
 }
 
 impl Default for AfsmcConfig {
@@ -317,11 +348,12 @@ impl Default for AfsmcConfig {
             r3: 10.0,
             theta_init: 0.1,
             offset: 0.001,
-            projection: false,
+            projection: true,
             g_min: 0.05,
             theta_max: 1000.0,
-            saturation: false,
+            saturation: true,
             u_max: 50.0,
+            u_rate_max_per_tick: 0.0,
         }
     }
 }
@@ -359,12 +391,19 @@ pub struct PlantConfig {
     /// With `kind = "external"`: how long the launcher waits for a plant to appear on
     /// the instance's services, and how long it may then stay silent (ms).
     pub external_timeout_ms: u64,
+    /// With `kind = "command"` or `"external"`: drive the plant even with an unprotected
+    /// law (projection or saturation off).
+    pub allow_unprotected_law: bool,
+    /// The plant's own actuator limit: the plant applies at most ±this u (N), whoever
+    /// sent it, and flags the tick; 0: none.
+    pub actuator_u_max: f64,
     pub model: PendulumParams,
     pub initial_angle_rad: f64,
     pub initial_rate_rad_s: f64,
     pub rk4_substeps: u32,
     pub disturbance: DisturbanceConfig,
     pub sensor_noise: SensorNoiseConfig,
+    pub sensor: SensorConfig,
 }
 
 impl Default for PlantConfig {
@@ -373,12 +412,15 @@ impl Default for PlantConfig {
             kind: PlantKind::Sim,
             command: Vec::new(),
             external_timeout_ms: 30_000,
+            allow_unprotected_law: false,
+            actuator_u_max: 0.0,
             model: PendulumParams::default(),
             initial_angle_rad: PI / 60.0,
             initial_rate_rad_s: 0.0,
             rk4_substeps: 1,
             disturbance: DisturbanceConfig::None,
             sensor_noise: SensorNoiseConfig::default(),
+            sensor: SensorConfig::default(),
         }
     }
 }
@@ -401,6 +443,36 @@ impl Config {
             self.limits,
             self.ticks(),
         )
+        .with_actuator_limit(if self.plant.actuator_u_max > 0.0 {
+            self.plant.actuator_u_max
+        } else {
+            f64::INFINITY
+        })
+    }
+}
+
+impl Config {
+    /// Whether the configured law is protected: the AFSMC with projection and saturation,
+    /// an SMC with saturation (its command within ±u-max).
+    pub fn law_is_protected(&self) -> bool {
+        let a = &self.controller.afsmc;
+        match self.controller.kind {
+            ControllerKind::Afsmc => a.projection && a.saturation,
+            ControllerKind::Smc | ControllerKind::SmcBoundary => a.saturation,
+        }
+    }
+
+    /// The protections that are off, as the keys that turn them on (empty when protected).
+    pub fn protections_off(&self) -> Vec<&'static str> {
+        let a = &self.controller.afsmc;
+        let mut off = Vec::new();
+        if self.controller.kind == ControllerKind::Afsmc && !a.projection {
+            off.push("controller.afsmc.projection");
+        }
+        if !a.saturation {
+            off.push("controller.afsmc.saturation");
+        }
+        off
     }
 }
 
@@ -414,6 +486,7 @@ impl PlantConfig {
             rk4_substeps: self.rk4_substeps,
             disturbance: self.disturbance,
             sensor_noise: self.sensor_noise,
+            sensor: self.sensor,
         }
     }
 }

@@ -111,7 +111,8 @@ fn a_kind_that_selects_no_keys_keeps_the_other_keys_of_the_profile() {
     let c = Config::layered(
         Some("paper"),
         Some(&file(
-            "[controller]\nkind = \"smc\"\n[plant]\nkind = \"command\"\ncommand = [\"./rig\"]\n",
+            "[controller]\nkind = \"smc\"\n[plant]\nkind = \"command\"\ncommand = [\"./rig\"]\n\
+             allow-unprotected-law = true\n",
         )),
     )
     .unwrap();
@@ -143,6 +144,48 @@ fn the_plant_source_is_validated() {
         m.contains("run.mode") && m.contains("plant.external-timeout-ms"),
         "{m}"
     );
+}
+
+#[test]
+fn only_paper_turns_the_protections_off_and_a_real_plant_needs_them() {
+    for name in ["liu", "tuned", "hil-python"] {
+        let c = Config::layered(Some(name), None).unwrap();
+        assert!(c.law_is_protected(), "{name}");
+    }
+    let paper = Config::layered(Some("paper"), None).unwrap();
+    assert_eq!(
+        paper.protections_off(),
+        ["controller.afsmc.projection", "controller.afsmc.saturation"]
+    );
+    // On the simulator it runs (the printed law); on a command or external plant only
+    // when the configuration says so.
+    paper.validate().unwrap();
+    for kind in [PlantKind::Command, PlantKind::External] {
+        let mut c = paper.clone();
+        c.plant.kind = kind;
+        c.plant.command = vec!["python3".into()];
+        let m = c.validate().unwrap_err().to_string();
+        assert!(
+            m.contains("controller.afsmc.projection")
+                && m.contains("controller.afsmc.saturation")
+                && m.contains("plant.allow-unprotected-law"),
+            "{m}"
+        );
+        c.plant.allow_unprotected_law = true;
+        c.validate().unwrap();
+    }
+    // An SMC needs only saturation.
+    let mut c = Config::default();
+    c.controller.kind = ControllerKind::Smc;
+    c.controller.afsmc.projection = false;
+    c.plant.kind = PlantKind::External;
+    c.validate().unwrap();
+    c.controller.afsmc.saturation = false;
+    assert!(c.validate().is_err());
+    c.controller.afsmc.u_rate_max_per_tick = -1.0;
+    c.plant.kind = PlantKind::Sim;
+    let m = c.validate().unwrap_err().to_string();
+    assert!(m.contains("controller.afsmc.u-rate-max-per-tick"), "{m}");
 }
 
 #[test]

@@ -141,10 +141,43 @@ impl Config {
             "a finite number > 0",
         );
         check(
+            non_negative(a.u_rate_max_per_tick),
+            "controller.afsmc.u-rate-max-per-tick",
+            a.u_rate_max_per_tick.to_string(),
+            "a finite number of newtons per tick >= 0 (0: no rate limit)",
+        );
+        check(
             !a.projection || a.theta_init.abs() <= a.theta_max,
             "controller.afsmc.theta-init",
             a.theta_init.to_string(),
             &format!("within ±theta-max ({}) when projection is on", a.theta_max),
+        );
+        let re = &c.rate_estimate;
+        check(
+            positive(re.levant_lipschitz),
+            "controller.rate-estimate.levant-lipschitz",
+            re.levant_lipschitz.to_string(),
+            "a finite number > 0",
+        );
+        check(
+            (1..=2).contains(&re.levant_order),
+            "controller.rate-estimate.levant-order",
+            re.levant_order.to_string(),
+            "1 or 2",
+        );
+        let tick_rate_hz = 1e9 / t.period_ns as f64;
+        check(
+            positive(re.linear_bandwidth_rad_s) && re.linear_bandwidth_rad_s < tick_rate_hz,
+            "controller.rate-estimate.linear-bandwidth-rad-s",
+            re.linear_bandwidth_rad_s.to_string(),
+            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
+        );
+        check(
+            self.plant.sensor.rate_measured || re.kind != RateEstimatorKind::Measured,
+            "controller.rate-estimate.kind",
+            "\"measured\"".into(),
+            "levant or linear with plant.sensor.rate-measured = false: the plant sends no \
+             rate, the controller must estimate it from the angle",
         );
         let s = &c.smc;
         check(
@@ -169,6 +202,19 @@ impl Config {
             "with plant.kind = \"command\": the program and its arguments, a non-empty list, \
              e.g. [\"python3\", \"integration-tests/hil/plant.py\"]",
         );
+        let off = self.protections_off();
+        check(
+            p.kind == PlantKind::Sim || off.is_empty() || p.allow_unprotected_law,
+            &off.join(", "),
+            "false".into(),
+            &format!(
+                "true with plant.kind = \"{}\": an unprotected law may send any u (the \
+                 unprojected ĝ can cross zero) to an actuator nobody has simulated; turn the \
+                 protection on, or set plant.allow-unprotected-law = true to drive this plant \
+                 with it anyway",
+                p.kind.name()
+            ),
+        );
         check(
             p.external_timeout_ms > 0,
             "plant.external-timeout-ms",
@@ -186,6 +232,12 @@ impl Config {
             ),
         );
         check_model(&mut check, "plant.model", &p.model);
+        check(
+            non_negative(p.actuator_u_max),
+            "plant.actuator-u-max",
+            p.actuator_u_max.to_string(),
+            "a finite force in N >= 0 (0: no limit at the plant)",
+        );
         let l = &self.limits;
         check(
             p.initial_angle_rad.is_finite() && p.initial_angle_rad.abs() < l.max_angle_rad,

@@ -66,11 +66,8 @@ pub fn run(
 ) -> Result<ControllerStatus, DaemonError> {
     let port = ControlPort::open(instance)?;
 
-    let mut tick = ControlTick::new(
-        AnyController::from_config(config)?,
-        config.limits,
-        config.timing.period_ns,
-    );
+    // The controller's half of the tick as the in-process loop builds it (law.rs).
+    let mut tick = crate::law::control_tick(config)?;
     let mut status = ControllerStatus {
         pid: std::process::id(),
         wire_version: WIRE_VERSION,

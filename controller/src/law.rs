@@ -4,8 +4,8 @@
 use afsmc_common::flags;
 use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation};
 use afsmc_config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
+use afsmc_model::{CommandLimits, ControlTick, PendulumParams, Reference};
 pub use afsmc_model::{ControlOutput, Controller, Observation};
-use afsmc_model::{ControlTick, PendulumParams, Reference};
 
 /// Surface quantities shared by every law.
 #[derive(Clone, Copy, Debug)]
@@ -63,6 +63,27 @@ pub struct Afsmc {
     theta_h: Basis,
     xi: Basis,
     phi: Basis,
+    /// u-max (with saturation) and the rate limit, applied before the adaptation so that
+    /// θg learns from the u the plant is sent.
+    command: CommandLimits,
+    last_u: Option<f64>,
+}
+
+/// The actuator's limits of `[controller.afsmc]` for every law's command: ±u-max and a
+/// non-finite u replaced by safe-u when saturation is on, and |Δu| ≤
+/// u-rate-max-per-tick when that is > 0. With saturation off (the `paper` profile) only
+/// the rate limit, if set, bounds the command.
+pub fn command_limits(config: &Config) -> CommandLimits {
+    let a = &config.controller.afsmc;
+    CommandLimits {
+        u_max: if a.saturation { a.u_max } else { f64::INFINITY },
+        rate_max_per_tick: if a.u_rate_max_per_tick > 0.0 {
+            a.u_rate_max_per_tick
+        } else {
+            f64::INFINITY
+        },
+        non_finite_to: a.saturation.then_some(config.controller.safe_u),
+    }
 }
 
 impl Afsmc {
@@ -100,6 +121,8 @@ impl Afsmc {
             gains,
             xi: Basis::zeros(),
             phi: Basis::zeros(),
+            command: command_limits(config),
+            last_u: None,
         })
     }
 
@@ -161,13 +184,14 @@ impl Controller for Afsmc {
         } else {
             g_hat
         };
-        let mut u = (self.k1 * sf.e_dot + sf.xd_ddot - h_hat - f_hat) / g_used;
-        if g.saturation && u.abs() > g.u_max {
-            u = u.clamp(-g.u_max, g.u_max);
-            flag_bits |= flags::SATURATED;
-        }
+        let u = (self.k1 * sf.e_dot + sf.xd_ddot - h_hat - f_hat) / g_used;
         if !u.is_finite() {
             flag_bits |= flags::NON_FINITE_CONTROL;
+        }
+        let (u, limited) = self.command.apply(u, self.last_u);
+        flag_bits |= limited;
+        if u.is_finite() {
+            self.last_u = Some(u);
         }
 
         // Adaptive laws (15)–(17), one Euler step of the period, with the u published.
@@ -292,7 +316,9 @@ pub fn control_tick(config: &Config) -> Result<ControlTick<AnyController>, Build
         AnyController::from_config(config)?,
         config.limits,
         config.timing.period_ns,
-    ))
+    )
+    .with_command_limits(command_limits(config))
+    .with_rate_estimate(config.controller.rate_estimate))
 }
 
 impl Controller for AnyController {
@@ -381,6 +407,54 @@ mod tests {
             (out.g_hat - 0.01).abs() < 1e-15,
             "the reported ĝ is the raw one"
         );
+    }
+
+    #[test]
+    fn every_command_is_within_u_max_and_the_rate_limit_whatever_the_law() {
+        for kind in [
+            ControllerKind::Afsmc,
+            ControllerKind::Smc,
+            ControllerKind::SmcBoundary,
+        ] {
+            let mut config = Config::default();
+            config.controller.kind = kind;
+            config.controller.afsmc.u_max = 2.0;
+            config.controller.afsmc.u_rate_max_per_tick = 0.5;
+            // A far-off state: every law asks for much more than 2 N at once.
+            let mut tick = control_tick(&config).unwrap();
+            let mut last: Option<f64> = None;
+            let mut rate_limited = 0;
+            for k in 0..50 {
+                let out = tick.answer(k, 0.9, -15.0).unwrap();
+                assert!(
+                    out.u.is_finite() && out.u.abs() <= 2.0,
+                    "{kind:?} {k}: {}",
+                    out.u
+                );
+                if let Some(l) = last {
+                    assert!((out.u - l).abs() <= 0.5 + 1e-12, "{kind:?} {k}");
+                }
+                rate_limited += usize::from(out.flags & flags::RATE_LIMITED != 0);
+                last = Some(out.u);
+            }
+            assert!(rate_limited > 0, "{kind:?}");
+        }
+    }
+
+    #[test]
+    fn a_non_finite_u_goes_out_as_safe_u_when_saturation_is_on() {
+        let mut config = Config::default();
+        config.controller.kind = ControllerKind::Smc;
+        config.controller.safe_u = 0.25;
+        // A nominal model with infinite mass: g = 0, u = ±∞ or NaN.
+        config.controller.smc.nominal_model.cart_mass_kg = f64::INFINITY;
+        let mut tick = control_tick(&config).unwrap();
+        let out = tick.answer(0, 0.01, 0.0).unwrap();
+        assert_eq!(out.u, 0.25);
+        assert!(out.flags & flags::NON_FINITE_CONTROL != 0);
+        config.controller.afsmc.saturation = false;
+        let mut printed = control_tick(&config).unwrap();
+        assert!(!printed.answer(0, 0.01, 0.0).unwrap().u.is_finite());
     }
 
     #[test]

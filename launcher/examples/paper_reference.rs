@@ -138,7 +138,7 @@ fn main() -> anyhow::Result<()> {
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let nominal = run("tuned", ControllerKind::Afsmc, Scenario::Nominal)?;
-    for scenario in Scenario::ALL {
+    for scenario in Scenario::PAPER_PLANT {
         let l = run("tuned", ControllerKind::Afsmc, scenario)?;
         let ratio = match (l.itse_10s, nominal.itse_10s) {
             (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),

@@ -463,6 +463,18 @@ pub fn summary(report: &Report) -> String {
         "u power share above 50 Hz",
         cell(t.u_power_share_above_50hz)
     );
+    let afsmc = &report.config["controller"]["afsmc"];
+    let off: Vec<&str> = ["projection", "saturation"]
+        .into_iter()
+        .filter(|key| afsmc[*key] == serde_json::Value::Bool(false))
+        .collect();
+    if !off.is_empty() {
+        let _ = writeln!(
+            s,
+            "  PROTECTIONS OFF: controller.afsmc.{} = false (the printed law; u is not bounded)",
+            off.join(", controller.afsmc.")
+        );
+    }
     let tm = &report.timing;
     if let Some(rt) = &tm.round_trip_us {
         let _ = writeln!(

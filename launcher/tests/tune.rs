@@ -169,7 +169,7 @@ fn robustness_violations(config: &Config, outcome: &Outcome) -> Vec<String> {
 fn the_tuned_profile_never_diverges_and_keeps_the_used_g_hat_above_g_min() {
     let nominal = run_tuned(Scenario::Nominal);
     let nominal_itse = tune::score_run(&nominal.0, &nominal.1).itse_10s;
-    for scenario in Scenario::ALL {
+    for scenario in Scenario::PAPER_PLANT {
         let (config, outcome) = run_tuned(scenario);
         let bad = robustness_violations(&config, &outcome);
         assert!(bad.is_empty(), "{}: {}", scenario.name(), bad.join("; "));

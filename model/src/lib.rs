@@ -31,16 +31,18 @@
 //! assert!(matches!(end, LoopEnd::Fallen(_)));
 //! ```
 
+pub mod estimator;
 pub mod pendulum;
 pub mod reference;
 pub mod tick;
 
+pub use estimator::{RateEstimateConfig, RateEstimator, RateEstimatorKind};
 pub use pendulum::{
     Actuation, Applied, DisturbanceConfig, FallbackPolicy, PendulumParams, PendulumPlant,
-    PlantSample, PlantSetup, SensorNoiseConfig,
+    PlantSample, PlantSetup, SensorConfig, SensorNoiseConfig,
 };
 pub use reference::{Reference, ReferencePoint};
 pub use tick::{
-    closed_loop, ControlOutput, ControlTick, Controller, Due, LoopEnd, Observation, PlantTick,
-    Settled,
+    closed_loop, CommandLimits, ControlOutput, ControlTick, Controller, Due, LoopEnd, Observation,
+    PlantTick, Settled,
 };

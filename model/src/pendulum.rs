@@ -84,6 +84,46 @@ pub struct SensorNoiseConfig {
     pub rate_std_rad_s: f64,
 }
 
+/// What the plant's sensors measure (the configuration's `[plant.sensor]` table).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct SensorConfig {
+    /// An angle encoder: the published x1 is a whole number of counts of 2π/counts-per-rev
+    /// (after the sensor noise, if any); 0: the angle is not quantised.
+    pub encoder_counts_per_rev: u32,
+    /// The rate x2 is measured; false: x2 is published as NaN with RATE_NOT_MEASURED.
+    pub rate_measured: bool,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            encoder_counts_per_rev: 0,
+            rate_measured: true,
+        }
+    }
+}
+
+impl SensorConfig {
+    /// The plant bits every published state carries (RATE_NOT_MEASURED).
+    pub fn state_flags(&self) -> u32 {
+        if self.rate_measured {
+            0
+        } else {
+            afsmc_common::flags::RATE_NOT_MEASURED
+        }
+    }
+
+    /// x1 as the encoder reads it.
+    pub fn quantise(&self, x1: f64) -> f64 {
+        if self.encoder_counts_per_rev == 0 {
+            return x1;
+        }
+        let count = 2.0 * std::f64::consts::PI / f64::from(self.encoder_counts_per_rev);
+        (x1 / count).round() * count
+    }
+}
+
 /// The plant's action when the control due for a tick is missing or not finite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -106,6 +146,7 @@ pub struct PlantSetup {
     pub rk4_substeps: u32,
     pub disturbance: DisturbanceConfig,
     pub sensor_noise: SensorNoiseConfig,
+    pub sensor: SensorConfig,
 }
 
 impl Default for PlantSetup {
@@ -118,6 +159,7 @@ impl Default for PlantSetup {
             rk4_substeps: 1,
             disturbance: DisturbanceConfig::None,
             sensor_noise: SensorNoiseConfig::default(),
+            sensor: SensorConfig::default(),
         }
     }
 }
@@ -219,8 +261,11 @@ pub struct PlantSample {
     pub t: f64,
     /// The true state [x1 (rad), x2 (rad/s)].
     pub x: [f64; 2],
-    /// The state as published (with sensor noise where configured).
+    /// The state as published (with sensor noise and the encoder where configured; x2
+    /// NaN where the rate is not measured).
     pub measured: [f64; 2],
+    /// The plant bits of the published state (RATE_NOT_MEASURED).
+    pub state_flags: u32,
     /// f(x) and g(x) of the true state with the plant's own parameters.
     pub f: f64,
     pub g: f64,
@@ -238,6 +283,7 @@ pub struct PendulumPlant {
     substeps: u32,
     disturbance: Disturbance,
     sensor: SensorNoise,
+    sensor_model: SensorConfig,
 }
 
 impl PendulumPlant {
@@ -254,6 +300,7 @@ impl PendulumPlant {
                 config: config.sensor_noise,
                 rng: ChaCha8Rng::seed_from_u64(seed).tap_stream(2),
             },
+            sensor_model: config.sensor,
         }
     }
 
@@ -272,7 +319,15 @@ impl PendulumPlant {
             k: self.k,
             t,
             x: [self.x[0], self.x[1]],
-            measured: [measured[0], measured[1]],
+            measured: [
+                self.sensor_model.quantise(measured[0]),
+                if self.sensor_model.rate_measured {
+                    measured[1]
+                } else {
+                    f64::NAN
+                },
+            ],
+            state_flags: self.sensor_model.state_flags(),
             f,
             g,
             d: self.disturbance.at(t),

@@ -16,6 +16,7 @@ use afsmc_common::flags;
 use afsmc_common::limits::StateLimits;
 use afsmc_common::time::tick_time_s;
 
+use crate::estimator::{RateEstimateConfig, RateEstimator, RateEstimatorKind};
 use crate::pendulum::{Actuation, Applied, FallbackPolicy, PendulumPlant, PlantSample, PlantSetup};
 
 /// The state a controller sees at one tick.
@@ -58,21 +59,102 @@ pub trait Controller {
     fn reset(&mut self) {}
 }
 
-/// The controller's half of a tick: a law behind the sample validation.
+/// The actuator's limits every command that leaves the controller obeys, whatever the
+/// law computed: |u| ≤ u-max and |u_k − u_(k−1)| ≤ the rate limit, and never a u that is
+/// not finite (replaced by the safe value, then limited the same way).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CommandLimits {
+    /// |u| at most this (`f64::INFINITY`: no limit, the printed law).
+    pub u_max: f64,
+    /// |Δu| per tick at most this (`f64::INFINITY`: none).
+    pub rate_max_per_tick: f64,
+    /// What a non-finite u is replaced by (`None`: it is sent as it is, the printed law).
+    pub non_finite_to: Option<f64>,
+}
+
+impl CommandLimits {
+    /// No limit at all: the law's u goes out as computed.
+    pub const NONE: CommandLimits = CommandLimits {
+        u_max: f64::INFINITY,
+        rate_max_per_tick: f64::INFINITY,
+        non_finite_to: None,
+    };
+
+    /// Whether every command is bounded (u-max set and non-finite values replaced).
+    pub fn protects(&self) -> bool {
+        self.u_max.is_finite() && self.non_finite_to.is_some()
+    }
+
+    /// `u` within the limits, given the last command sent (`None` before the first), and
+    /// the flags that say what acted: SATURATED (u-max), RATE_LIMITED.
+    pub fn apply(&self, u: f64, last: Option<f64>) -> (f64, u32) {
+        let mut bits = 0;
+        let mut u = match self.non_finite_to {
+            Some(safe) if !u.is_finite() => safe,
+            _ => u,
+        };
+        if let Some(last) = last {
+            let (lo, hi) = (last - self.rate_max_per_tick, last + self.rate_max_per_tick);
+            if u < lo || u > hi {
+                u = u.clamp(lo, hi);
+                bits |= flags::RATE_LIMITED;
+            }
+        }
+        if u.abs() > self.u_max {
+            u = u.clamp(-self.u_max, self.u_max);
+            bits |= flags::SATURATED;
+        }
+        (u, bits)
+    }
+}
+
+/// The controller's half of a tick: a law behind the sample validation, its command
+/// within the actuator's limits.
 #[derive(Clone, Debug)]
 pub struct ControlTick<C> {
     law: C,
     limits: StateLimits,
     period_ns: u64,
+    command_limits: CommandLimits,
+    /// The last command sent (for the rate limit).
+    last_u: Option<f64>,
+    /// The rate (and angle) the law is given.
+    estimator: RateEstimator,
+    /// The tick of the last sample the estimator took.
+    estimated_k: Option<u64>,
 }
 
+/// A gap in the samples longer than this restarts the rate estimate.
+const ESTIMATOR_MAX_GAP_TICKS: u64 = 50;
+
 impl<C: Controller> ControlTick<C> {
+    /// A law with no command limits (see [`ControlTick::with_command_limits`]).
     pub fn new(law: C, limits: StateLimits, period_ns: u64) -> Self {
         Self {
             law,
             limits,
             period_ns,
+            command_limits: CommandLimits::NONE,
+            last_u: None,
+            estimator: RateEstimator::new(RateEstimateConfig::default(), period_ns),
+            estimated_k: None,
         }
+    }
+
+    /// The same, with the law given the rate `estimate` makes from the angle.
+    pub fn with_rate_estimate(mut self, estimate: RateEstimateConfig) -> Self {
+        self.estimator = RateEstimator::new(estimate, self.period_ns);
+        self
+    }
+
+    /// The same, with every command kept within `command_limits`.
+    pub fn with_command_limits(mut self, command_limits: CommandLimits) -> Self {
+        self.command_limits = command_limits;
+        self
+    }
+
+    pub fn command_limits(&self) -> &CommandLimits {
+        &self.command_limits
     }
 
     /// Answers the state (x1, x2) of tick `k`: the law's output, or `None` when the sample
@@ -83,20 +165,45 @@ impl<C: Controller> ControlTick<C> {
     }
 
     /// The observation of tick `k` if the sample may be used: finite and within the
-    /// physical limits. A rejected sample changes nothing.
-    pub fn validate(&self, k: u64, x1: f64, x2: f64) -> Option<Observation> {
+    /// physical limits. With a rate estimator, x2 is not read (it may be NaN): the
+    /// estimator takes the angle and gives the rate, which must then be within the limits.
+    /// A rejected sample changes nothing but the estimator's state.
+    pub fn validate(&mut self, k: u64, x1: f64, x2: f64) -> Option<Observation> {
         // t_k from the integer k and the period, as the plant computes it.
-        self.limits.accepts(x1, x2).then(|| Observation {
-            k,
-            t: tick_time_s(k, self.period_ns),
-            x1,
-            x2,
-        })
+        let t = tick_time_s(k, self.period_ns);
+        if self.estimator.kind() == RateEstimatorKind::Measured {
+            return self
+                .limits
+                .accepts(x1, x2)
+                .then_some(Observation { k, t, x1, x2 });
+        }
+        if !self.limits.accepts(x1, 0.0) {
+            return None;
+        }
+        let gap = self.estimated_k.map_or(1, |last| k.saturating_sub(last));
+        if gap == 0 || gap > ESTIMATOR_MAX_GAP_TICKS {
+            self.estimator.reset();
+        }
+        self.estimated_k = Some(k);
+        let (x1, x2) = self
+            .estimator
+            .observe(x1, x2, gap.clamp(1, ESTIMATOR_MAX_GAP_TICKS));
+        self.limits
+            .accepts(x1, x2)
+            .then_some(Observation { k, t, x1, x2 })
     }
 
-    /// Steps the law on a validated observation.
+    /// Steps the law on a validated observation; the command is then kept within the
+    /// actuator's limits (a no-op where the law kept it there itself).
     pub fn step(&mut self, obs: &Observation) -> ControlOutput {
-        self.law.step(obs)
+        let mut out = self.law.step(obs);
+        let (u, bits) = self.command_limits.apply(out.u, self.last_u);
+        out.u = u;
+        out.flags |= bits;
+        if u.is_finite() {
+            self.last_u = Some(u);
+        }
+        out
     }
 
     /// The flags of an answer: the law's, or REJECTED_STATE when there was none.
@@ -143,6 +250,8 @@ pub struct PlantTick {
     limits: StateLimits,
     /// N: the last tick, whose control is recorded but not integrated.
     last_tick: u64,
+    /// The plant's own actuator limit: |u applied| at most this (∞: none).
+    actuator_u_max: f64,
 }
 
 impl PlantTick {
@@ -161,6 +270,24 @@ impl PlantTick {
             actuation: Actuation::new(delay_ticks, fallback),
             limits,
             last_tick: ticks,
+            actuator_u_max: f64::INFINITY,
+        }
+    }
+
+    /// The same plant with its own actuator limit: whoever sent u, the plant applies at
+    /// most ±`u_max` and flags the tick ACTUATOR_LIMITED where it clipped.
+    pub fn with_actuator_limit(mut self, u_max: f64) -> Self {
+        self.actuator_u_max = u_max;
+        self
+    }
+
+    /// Clips u to the actuator's limit; the flag where it acted.
+    fn actuator(&self, applied: &mut Applied) -> u32 {
+        if applied.u.abs() > self.actuator_u_max {
+            applied.u = applied.u.clamp(-self.actuator_u_max, self.actuator_u_max);
+            flags::ACTUATOR_LIMITED
+        } else {
+            0
         }
     }
 
@@ -182,11 +309,11 @@ impl PlantTick {
     /// Applies the control due, flags the tick and integrates it (unless the pendulum fell
     /// or this is the last tick). Call once after each [`PlantTick::sample`].
     pub fn settle(&mut self, sample: &PlantSample, due: Due) -> Settled {
-        let applied = match due {
+        let mut applied = match due {
             Due::ThisTick(answer) => self.actuation.apply(sample.k, answer),
             Due::Delayed(answer) => self.actuation.apply_due(answer),
         };
-        let mut bits = 0;
+        let mut bits = self.actuator(&mut applied) | sample.state_flags;
         if applied.missed {
             bits |= flags::DEADLINE_MISS;
         }
@@ -211,11 +338,12 @@ impl PlantTick {
     /// the fallback is integrated, and the tick is flagged missed and skipped.
     pub fn skip(&mut self) -> (PlantSample, Settled) {
         let sample = self.plant.sample();
-        let applied = self.actuation.apply_due(None);
+        let mut applied = self.actuation.apply_due(None);
+        let bits = self.actuator(&mut applied) | sample.state_flags;
         self.plant.advance(applied.u);
         let settled = Settled {
             applied,
-            flags: flags::DEADLINE_MISS | flags::SKIPPED_TICK,
+            flags: flags::DEADLINE_MISS | flags::SKIPPED_TICK | bits,
             fallen: false,
         };
         (sample, settled)

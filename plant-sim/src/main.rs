@@ -169,7 +169,13 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             counts.dropped += 1;
             iox::monotonic_ns()
         } else {
-            port.publish_state(k, sample.t, x1_published, sample.measured[1], 0)?
+            port.publish_state(
+                k,
+                sample.t,
+                x1_published,
+                sample.measured[1],
+                sample.state_flags,
+            )?
         };
 
         let (answer, round_trip_ns) = if dropped {
@@ -204,6 +210,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             0
         };
         counts.misses += u64::from(settled.applied.missed);
+        counts.actuator_limited += u64::from(settled.flags & flags::ACTUATOR_LIMITED != 0);
         let row = telemetry_row(
             port.epoch(),
             &sample,
@@ -234,6 +241,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
         duplicate_controls = port.counters.duplicates,
         late_controls = port.counters.late,
         lost_telemetry_rows = counts.lost_telemetry,
+        actuator_limited_ticks = counts.actuator_limited,
         "finished"
     );
     if stop.load(Ordering::Relaxed) {
@@ -254,6 +262,8 @@ struct Counts {
     lost_telemetry: u64,
     dropped: u64,
     corrupted: u64,
+    /// Ticks whose u the plant's own actuator limit clipped (plant.actuator-u-max).
+    actuator_limited: u64,
 }
 
 impl Counts {

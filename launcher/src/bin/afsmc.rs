@@ -101,6 +101,9 @@ enum ScenarioArg {
     Step,
     Heavy,
     Noisy,
+    Pole,
+    Rig,
+    Encoder,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -121,8 +124,10 @@ struct RunArgs {
     #[arg(long, value_name = "NAME")]
     profile: Option<String>,
     /// Robustness scenario: nominal, sine (d = 0.5·sin t), step (d = 0.5 from 5 s), heavy
-    /// (m = 0.2 kg, l = 0.6 m in the plant only), noisy (sensor noise σ = 1e-4). Default:
-    /// the configuration's run.scenario (nominal).
+    /// (m = 0.2 kg, l = 0.6 m in the plant only), noisy (sensor noise σ = 1e-4), pole
+    /// (m = 0.5 kg, l = 0.3 m), rig (mc = 10.5 kg, m = 5 kg, l = 0.3 m, the plant's
+    /// actuator limited to ±300 N), encoder (4096 counts per revolution, no rate: the
+    /// controller estimates it). Default: the configuration's run.scenario (nominal).
     #[arg(long, value_enum)]
     scenario: Option<ScenarioArg>,
     /// inprocess: one process, no IPC (the pure simulation); lockstep: two processes over
@@ -287,6 +292,9 @@ fn run_config(args: &RunArgs) -> anyhow::Result<Config> {
             ScenarioArg::Step => Scenario::Step,
             ScenarioArg::Heavy => Scenario::Heavy,
             ScenarioArg::Noisy => Scenario::Noisy,
+            ScenarioArg::Pole => Scenario::Pole,
+            ScenarioArg::Rig => Scenario::Rig,
+            ScenarioArg::Encoder => Scenario::Encoder,
         };
         config.apply_scenario(scenario);
     }
@@ -405,6 +413,14 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         out = %out.display(),
         "running"
     );
+    let off = config.protections_off();
+    if !off.is_empty() {
+        tracing::warn!(
+            profile = %config.profile,
+            "protections off ({} = false): the printed law, its command is not bounded",
+            off.join(", ")
+        );
+    }
     let (rows, timing, faults, fallen_at, interrupted, failure) =
         if config.run.mode == Mode::Inprocess {
             let o = run_inprocess(&config, &stop)?;

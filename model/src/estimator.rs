@@ -1,0 +1,190 @@
+//! The rate x2 estimated from the measured angle alone, for a plant that measures no rate
+//! (an encoder on the pole's axis): Levant's robust exact differentiator (the sliding-mode
+//! family) or a linear second-order observer. Pure, allocation-free, one step per
+//! answered sample; the controller's half of the tick ([`crate::ControlTick`]) runs it,
+//! so the daemon and the in-process loop estimate alike.
+
+use serde::{Deserialize, Serialize};
+
+/// Which rate the law is given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RateEstimatorKind {
+    /// The plant's measured x2 (the sample is rejected where it is not finite).
+    #[default]
+    Measured,
+    /// Levant's robust exact differentiator of the angle.
+    Levant,
+    /// A linear observer of the angle: a double integrator with both poles at −bandwidth.
+    Linear,
+}
+
+impl RateEstimatorKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            RateEstimatorKind::Measured => "measured",
+            RateEstimatorKind::Levant => "levant",
+            RateEstimatorKind::Linear => "linear",
+        }
+    }
+}
+
+/// The configuration's `[controller.rate-estimate]` table.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct RateEstimateConfig {
+    pub kind: RateEstimatorKind,
+    /// Levant: L, a bound on |x1⁽ⁿ⁺¹⁾| (rad/s³ for order 2, rad/s² for order 1).
+    pub levant_lipschitz: f64,
+    /// Levant: the differentiator's order n, 1 or 2 (2 gives a smoother rate).
+    pub levant_order: u32,
+    /// Linear: the observer's bandwidth ω (rad/s), both poles at −ω.
+    pub linear_bandwidth_rad_s: f64,
+    /// The law is also given the estimator's angle (its filtered x1) instead of the
+    /// measured one.
+    pub use_estimated_angle: bool,
+}
+
+impl Default for RateEstimateConfig {
+    fn default() -> Self {
+        Self {
+            kind: RateEstimatorKind::Measured,
+            levant_lipschitz: 20.0,
+            levant_order: 2,
+            linear_bandwidth_rad_s: 150.0,
+            use_estimated_angle: false,
+        }
+    }
+}
+
+/// Levant's recommended coefficients (non-recursive form): order 1 {1.1, 1.5}, order 2
+/// {1.1, 2.12, 2.0}, listed λ0 (the last state's) first.
+const LEVANT_ORDER_1: [f64; 2] = [1.1, 1.5];
+const LEVANT_ORDER_2: [f64; 3] = [1.1, 2.12, 2.0];
+
+/// The estimator's running state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RateEstimator {
+    config: RateEstimateConfig,
+    period_s: f64,
+    /// z0 ≈ x1, z1 ≈ x2, z2 ≈ x2' (Levant order 2 and the linear observer use z2 only
+    /// where they have it).
+    z: [f64; 3],
+    started: bool,
+}
+
+impl RateEstimator {
+    pub fn new(config: RateEstimateConfig, period_ns: u64) -> Self {
+        Self {
+            config,
+            period_s: period_ns as f64 / 1e9,
+            z: [0.0; 3],
+            started: false,
+        }
+    }
+
+    pub fn kind(&self) -> RateEstimatorKind {
+        self.config.kind
+    }
+
+    /// Forgets the state: the next angle restarts the estimate at (x1, 0).
+    pub fn reset(&mut self) {
+        self.started = false;
+    }
+
+    /// The (angle, rate) the law is given for the measured angle `x1` and rate `x2`
+    /// (`x2` is ignored unless the kind is `measured`), `ticks` periods after the last
+    /// call (1 unless samples were lost). One call per accepted sample.
+    pub fn observe(&mut self, x1: f64, x2: f64, ticks: u64) -> (f64, f64) {
+        if self.config.kind == RateEstimatorKind::Measured {
+            return (x1, x2);
+        }
+        if !self.started {
+            self.z = [x1, 0.0, 0.0];
+            self.started = true;
+        }
+        let t = self.period_s * ticks as f64;
+        let [z0, z1, z2] = self.z;
+        let sigma = z0 - x1;
+        match self.config.kind {
+            RateEstimatorKind::Measured => {}
+            RateEstimatorKind::Levant => {
+                let l = self.config.levant_lipschitz;
+                let sgn = sigma.signum() * f64::from(u8::from(sigma != 0.0));
+                let a = sigma.abs();
+                if self.config.levant_order <= 1 {
+                    let [l0, l1] = LEVANT_ORDER_1;
+                    self.z[0] = z0 + t * (-l1 * l.sqrt() * a.sqrt() * sgn + z1);
+                    self.z[1] = z1 + t * (-l0 * l * sgn);
+                } else {
+                    let [l0, l1, l2] = LEVANT_ORDER_2;
+                    self.z[0] = z0 + t * (-l2 * l.cbrt() * a.powf(2.0 / 3.0) * sgn + z1);
+                    self.z[1] = z1 + t * (-l1 * l.powf(2.0 / 3.0) * a.cbrt() * sgn + z2);
+                    self.z[2] = z2 + t * (-l0 * l * sgn);
+                }
+            }
+            RateEstimatorKind::Linear => {
+                // x̂1' = x̂2 + 2ω(y − x̂1), x̂2' = ω²(y − x̂1): both poles at −ω.
+                let w = self.config.linear_bandwidth_rad_s;
+                self.z[0] = z0 + t * (z1 - 2.0 * w * sigma);
+                self.z[1] = z1 + t * (-w * w * sigma);
+            }
+        }
+        let angle = if self.config.use_estimated_angle {
+            self.z[0]
+        } else {
+            x1
+        };
+        (angle, self.z[1])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn track(kind: RateEstimatorKind, quantum: f64) -> f64 {
+        let config = RateEstimateConfig {
+            kind,
+            ..RateEstimateConfig::default()
+        };
+        let mut e = RateEstimator::new(config, 1_000_000);
+        let mut worst: f64 = 0.0;
+        for k in 0..5000 {
+            let t = k as f64 * 1e-3;
+            let x = 0.1 * (std::f64::consts::PI * t).sin();
+            let rate = 0.1 * std::f64::consts::PI * (std::f64::consts::PI * t).cos();
+            let measured = if quantum > 0.0 {
+                (x / quantum).round() * quantum
+            } else {
+                x
+            };
+            let (_, est) = e.observe(measured, f64::NAN, 1);
+            if t > 1.0 {
+                worst = worst.max((est - rate).abs());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn both_estimators_follow_a_sine_and_stay_bounded_under_quantisation() {
+        for kind in [RateEstimatorKind::Levant, RateEstimatorKind::Linear] {
+            // The linear observer lags: about 2·π/ω rad of phase on the 0.31 rad/s rate.
+            let exact = track(kind, 0.0);
+            assert!(exact < 0.02, "{}: {exact}", kind.name());
+            let quantised = track(kind, 2.0 * std::f64::consts::PI / 4096.0);
+            assert!(
+                quantised.is_finite() && quantised < 0.5,
+                "{}: {quantised}",
+                kind.name()
+            );
+        }
+    }
+
+    #[test]
+    fn measured_passes_the_rate_through() {
+        let mut e = RateEstimator::new(RateEstimateConfig::default(), 1_000_000);
+        assert_eq!(e.observe(0.1, 0.2, 1), (0.1, 0.2));
+    }
+}
