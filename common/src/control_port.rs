@@ -17,7 +17,9 @@ use iceoryx2::prelude::*;
 use crate::iox::{self, IpcError, ServiceKind, Wake};
 use crate::plant_port::send_telemetry;
 use crate::services::{InstanceServices, PeerPin};
-use crate::wire::{ControlInput, ControllerStatus, ControllerTelemetry, PlantState, ServiceNames};
+use crate::wire::{
+    ControlInput, ControllerStatus, ControllerTelemetry, PlantState, PlantStatus, ServiceNames,
+};
 
 /// The controller's end of an instance's services.
 #[allow(missing_debug_implementations)]
@@ -29,6 +31,10 @@ pub struct ControlPort {
     control_notifier: Notifier<ipc::Service>,
     telemetry: Publisher<ipc::Service, ControllerTelemetry, ()>,
     status: Publisher<ipc::Service, ControllerStatus, ()>,
+    /// The plant's status: its last one says the run is over (a clean end, not a loss).
+    plant_status: Subscriber<ipc::Service, PlantStatus, ()>,
+    /// Plant epochs whose final status was seen.
+    finished_epoch: Option<u64>,
     /// The plant's state publisher, pinned at its first state.
     plant: PeerPin,
     // Declared last: dropped after every port.
@@ -47,6 +53,12 @@ impl ControlPort {
             control_notifier: iox::notifier(&services.control_event, &n.control_event)?,
             telemetry: iox::publisher(&services.controller_telemetry, &n.controller_telemetry)?,
             status: iox::publisher(&services.controller_status, &n.controller_status)?,
+            plant_status: iox::subscriber(
+                &services.plant_status,
+                &n.plant_status,
+                ServiceKind::Sample,
+            )?,
+            finished_epoch: None,
             names: n,
             plant: PeerPin::default(),
             services,
@@ -69,6 +81,17 @@ impl ControlPort {
         let service = &self.services.state;
         let admitted = self.plant.admit(from, || iox::publisher_ids(service));
         Ok(Some((state, admitted)))
+    }
+
+    /// Whether the plant of `epoch` has announced the end of its run (its final status):
+    /// silence after it is the end, not a lost plant. Called only when no state came.
+    pub fn plant_finished(&mut self, epoch: u64) -> bool {
+        while let Ok(Some(s)) = iox::receive(&self.plant_status, &self.names.plant_status) {
+            if s.final_status == 1 {
+                self.finished_epoch = Some(s.epoch);
+            }
+        }
+        self.finished_epoch == Some(epoch)
     }
 
     /// Publishes a control and wakes the plant.

@@ -143,8 +143,11 @@ pub fn run(
         }
 
         if count == 0 {
-            if wake == iox::Wake::Timeout && !lockstep && last.is_some() {
-                // Watchdog: no state for longer than timing.watchdog-ns.
+            let ended =
+                |port: &mut ControlPort| last.is_some_and(|(epoch, _)| port.plant_finished(epoch));
+            if wake == iox::Wake::Timeout && !lockstep && last.is_some() && !ended(&mut port) {
+                // Watchdog: no state for longer than timing.watchdog-ns, and the plant
+                // did not announce the end of its run: the plant is lost.
                 if !safe {
                     safe = true;
                     status.safe_state_entries += 1;

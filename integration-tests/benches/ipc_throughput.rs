@@ -335,7 +335,10 @@ fn lockstep_run(bin_dir: &Path, simulated_s: f64) -> Lockstep {
         v.as_f64()
             .unwrap_or_else(|| panic!("report.json has no number at {what}: {v}"))
     };
-    let configured = report["ticks"].as_u64().expect("report.json has `ticks`");
+    let configured = report["configured_ticks"]
+        .as_u64()
+        .expect("report.json has `configured_ticks`")
+        .saturating_sub(1);
     let log = std::fs::read_to_string(out.join("plant.log")).unwrap_or_default();
     let (loop_s, finished) = plant_loop_time(&log);
     Lockstep {

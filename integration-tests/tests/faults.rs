@@ -488,6 +488,13 @@ fn sigterm_to_the_plant_fails_the_run_naming_it() {
             .any(|e| e["process"] == "plant" && e["code"] == 143),
         "{exits:?}"
     );
+    // The counts are the run's, not the configuration's, and the ending is named.
+    assert_eq!(
+        r["ticks"].as_u64(),
+        Some(telemetry_lines(&out).len() as u64 - 1)
+    );
+    assert_eq!(r["ended_by"], "child-death");
+    assert_eq!(r["interrupted"], true);
     drop(guard);
     assert_nothing_left(&inst);
 }
@@ -618,7 +625,18 @@ fn a_fallen_pendulum_ends_the_run_as_a_failure_naming_the_tick() {
     );
     assert_eq!(status.code(), Some(1), "{output}");
     assert!(output.contains("the pendulum fell at tick"), "{output}");
+    assert!(
+        output.contains("ENDED EARLY: the pendulum fell at tick"),
+        "{output}"
+    );
     let r = report(&out);
+    assert_eq!(r["ended_by"], "fallen");
+    assert_eq!(r["interrupted"], true);
+    assert_eq!(
+        r["ticks"].as_u64(),
+        Some(telemetry_lines(&out).len() as u64 - 1)
+    );
+    assert!(r["ticks"].as_u64() < r["configured_ticks"].as_u64());
     let fallen = event_ticks(&r, "fallen");
     assert_eq!(fallen.len(), 1, "one fall, named once: {fallen:?}");
     // The plant stops at the fall: no tick after it is in the telemetry.

@@ -70,9 +70,11 @@ fn inprocess_reports_follow_the_spec_for_both_profiles() {
             &[],
         );
         let r = report(&dir);
-        assert_eq!(r["schema"], "afsmc-report/1");
+        assert_eq!(r["schema"], "afsmc-report/2");
         assert_eq!(r["profile"], profile);
-        assert_eq!(r["ticks"], 20000);
+        assert_eq!(r["ticks"], 20001, "the ticks that ran, k = 0..=N");
+        assert_eq!(r["configured_ticks"], 20001);
+        assert_eq!(r["ended_by"], "completed");
         assert_eq!(
             r["timing"]["round_trip_us"],
             serde_json::Value::Null,
@@ -185,6 +187,10 @@ fn realtime_equals_lockstep_up_to_the_first_reported_miss() {
     let (ll, lr) = (telemetry_lines(&lock), telemetry_lines(&rt));
     assert_eq!(ll.len(), lr.len(), "every tick has a row, missed or not");
     let r = report(&rt);
+    // The plant announced its end: the silence after it is no safe state. A safe-state
+    // entry in a report always means a real loss of the plant.
+    assert_eq!(r["faults"]["safe_state_entries"], 0, "{}", r["faults"]);
+    assert_eq!(r["ended_by"], "completed");
     let first_miss = r["timing"]["first_miss_ticks"]
         .as_array()
         .unwrap()

@@ -58,8 +58,9 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
     );
 
     let t = &soak["timing"];
-    let ticks = u(&soak["ticks"]) + 1; // k = 0 ..= N
+    let ticks = u(&soak["ticks"]); // the ticks that ran, k = 0 ..= N
     assert_eq!(ticks, 3001);
+    assert_eq!(u(&soak["configured_ticks"]), 3001);
     let misses = u(&t["deadline_misses"]);
     let skipped = u(&t["overruns"]);
     // Every tick is on time or missed; every tick the plant ran is in the lateness

@@ -163,6 +163,8 @@ pub struct LaunchOutcome {
     pub interrupted: bool,
     /// A child ended in a way that fails the run, said in words.
     pub failure: Option<String>,
+    /// A child alive but stalled (supervision.stall-timeout-ms) was the failure.
+    pub stalled: bool,
 }
 
 /// Where the daemons' executables are: next to the running program.
@@ -737,6 +739,7 @@ pub fn run_two_process(
     let mut last_progress = Instant::now();
     let mut interrupted = false;
     let mut failure = None;
+    let mut stalled_child = false;
     let mut safe_entries_seen = 0;
     loop {
         drain(&mut collected);
@@ -829,6 +832,7 @@ pub fn run_two_process(
                 })
             };
             if let Some(why) = stalled {
+                stalled_child = failure.is_none();
                 tracing::error!("{why}");
                 faults.event(last_tick.unwrap_or(0), event_kind::STALL, why.clone());
                 failure.get_or_insert(why);
@@ -951,6 +955,7 @@ pub fn run_two_process(
             compute_mean_ns: timing.compute_ns.as_ref().map(|c| c.mean),
         });
     }
+    let stalled = stalled_child;
     Ok(LaunchOutcome {
         rows,
         timing,
@@ -960,6 +965,7 @@ pub fn run_two_process(
         fallen_at,
         interrupted,
         failure,
+        stalled,
     })
 }
 

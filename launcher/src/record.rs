@@ -306,7 +306,52 @@ pub struct RecordingCost {
     pub compute_mean_ns: Option<f64>,
 }
 
-/// `report.json`, schema `afsmc-report/1`.
+/// The schema of `report.json` (docs/report.md). Version 2: `ticks` counts the ticks that
+/// ran, `configured_ticks` the ones asked for, `ended_by` says how the run ended, and
+/// `interrupted` is true whenever it did not complete.
+pub const REPORT_SCHEMA: &str = "afsmc-report/2";
+
+/// How a run ended (`ended_by` in report.json).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Ending {
+    /// Every configured tick ran.
+    Completed,
+    /// SIGINT or SIGTERM to the launcher.
+    Signal,
+    /// |x1| passed the fallen-pendulum limit at this tick.
+    Fallen(u64),
+    /// A child process died or ended early.
+    ChildDeath(String),
+    /// A child stayed alive but stalled (supervision.stall-timeout-ms).
+    Stall(String),
+}
+
+impl Ending {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Ending::Completed => "completed",
+            Ending::Signal => "signal",
+            Ending::Fallen(_) => "fallen",
+            Ending::ChildDeath(_) => "child-death",
+            Ending::Stall(_) => "stall",
+        }
+    }
+
+    /// The ending in words, for the summary and report.md.
+    pub fn detail(&self, period_ns: u64) -> String {
+        match self {
+            Ending::Completed => "every tick ran".into(),
+            Ending::Signal => "stopped by a signal".into(),
+            Ending::Fallen(k) => format!(
+                "the pendulum fell at tick {k} (t = {} s)",
+                afsmc_common::time::tick_time_s(*k, period_ns)
+            ),
+            Ending::ChildDeath(why) | Ending::Stall(why) => why.clone(),
+        }
+    }
+}
+
+/// `report.json`, schema [`REPORT_SCHEMA`].
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub schema: &'static str,
@@ -319,7 +364,15 @@ pub struct Report {
     pub controller: &'static str,
     pub period_ns: u64,
     pub duration_s: f64,
+    /// The ticks that ran (rows of telemetry.csv, every plant epoch).
     pub ticks: u64,
+    /// The ticks the configuration asked for: k = 0..N, N + 1 of them.
+    pub configured_ticks: u64,
+    /// completed, signal, fallen, child-death or stall.
+    pub ended_by: &'static str,
+    /// The ending in words.
+    pub ended_detail: String,
+    /// True whenever the run did not complete, whatever the cause.
     pub interrupted: bool,
     pub tracking: TrackingMetrics,
     pub timing: Timing,
@@ -337,8 +390,13 @@ impl Report {
         interrupted: bool,
     ) -> Self {
         let tracking = tracking_metrics(config, rows);
+        let ending = if interrupted {
+            Ending::Signal
+        } else {
+            Ending::Completed
+        };
         Report {
-            schema: "afsmc-report/1",
+            schema: REPORT_SCHEMA,
             version: env!("CARGO_PKG_VERSION"),
             wire_version: afsmc_common::wire::WIRE_VERSION,
             seed: config.run.seed,
@@ -348,13 +406,24 @@ impl Report {
             controller: config.controller.kind.name(),
             period_ns: config.timing.period_ns,
             duration_s: config.run.duration_s,
-            ticks: afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns),
+            ticks: rows.len() as u64,
+            configured_ticks: config.ticks() + 1,
+            ended_by: ending.name(),
+            ended_detail: ending.detail(config.timing.period_ns),
             interrupted,
             tracking,
             timing,
             faults,
             config: serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
         }
+    }
+
+    /// Records how the run ended; `interrupted` follows (true unless it completed).
+    pub fn ended(mut self, ending: &Ending) -> Self {
+        self.ended_by = ending.name();
+        self.ended_detail = ending.detail(self.period_ns);
+        self.interrupted = *ending != Ending::Completed;
+        self
     }
 
     /// Writes it as pretty JSON.
@@ -405,17 +474,18 @@ pub fn summary(report: &Report) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "profile {} · scenario {} · controller {} · mode {} · {} ticks of {} ms{}",
+        "profile {} · scenario {} · controller {} · mode {} · {} of {} ticks of {} ms{}",
         report.profile,
         report.scenario,
         report.controller,
         report.mode,
         report.ticks,
+        report.configured_ticks,
         report.period_ns as f64 / 1e6,
         if report.interrupted {
-            " · INTERRUPTED"
+            format!(" · ENDED EARLY: {}", report.ended_detail)
         } else {
-            ""
+            String::new()
         }
     );
     let _ = writeln!(s, "  {:<34} {:>14} {:>14}", "tracking", "0-10 s", "0-20 s");

@@ -83,19 +83,21 @@ pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
     let _ = writeln!(md, "| mode | `{}` |", report.mode);
     let _ = writeln!(
         md,
-        "| length | {} s: ticks k = 0..{} of {} ms |",
+        "| length | {} s: {} of the {} ticks k = 0..{} ran, of {} ms |",
         report.duration_s,
         report.ticks,
+        report.configured_ticks,
+        report.configured_ticks.saturating_sub(1),
         report.period_ns as f64 / 1e6
     );
     let _ = writeln!(md, "| seed | {} |", report.seed);
     let _ = writeln!(
         md,
-        "| interrupted | {} |\n",
+        "| ended by | {} |\n",
         if report.interrupted {
-            "**yes** (stopped by a signal)"
+            format!("**{}**: {}", report.ended_by, report.ended_detail)
         } else {
-            "no"
+            format!("{}: {}", report.ended_by, report.ended_detail)
         }
     );
 

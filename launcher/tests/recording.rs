@@ -160,7 +160,8 @@ fn the_recording_in_a_run_folder_has_every_row_of_its_telemetry_on_every_channel
         .map(|l| header.iter().copied().zip(l.split(',')).collect())
         .collect();
     // Ticks k = 0..N: N + 1 rows.
-    assert_eq!(report["ticks"], 2000);
+    assert_eq!(report["ticks"], 2001);
+    assert_eq!(report["configured_ticks"], 2001);
     assert_eq!(rows.len(), 2001);
 
     // Every channel's messages, in file order, as the writer wrote them.

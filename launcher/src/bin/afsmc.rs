@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use afsmc_common::wire::check_instance_name;
 use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, Scenario};
-use afsmc_launcher::record::{summary, write_telemetry_csv, Report, Timing};
+use afsmc_launcher::record::{summary, write_telemetry_csv, Ending, Report, Timing};
 use afsmc_launcher::{launcher, run_inprocess, soak as soak_report_mod, tune};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -421,7 +421,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             off.join(", ")
         );
     }
-    let (rows, timing, faults, fallen_at, interrupted, failure) =
+    let (rows, timing, faults, fallen_at, interrupted, failure, stalled) =
         if config.run.mode == Mode::Inprocess {
             let o = run_inprocess(&config, &stop)?;
             (
@@ -431,6 +431,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 o.fallen_at,
                 o.interrupted,
                 None,
+                false,
             )
         } else {
             let o = launcher::run_two_process(
@@ -449,11 +450,20 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 o.fallen_at,
                 o.interrupted,
                 o.failure,
+                o.stalled,
             )
         };
+    // How the run ended. A fall ends the run whatever the plant's exit says after it.
+    let ending = match (&failure, fallen_at) {
+        _ if interrupted => Ending::Signal,
+        (_, Some(k)) => Ending::Fallen(k),
+        (Some(why), None) if stalled => Ending::Stall(why.clone()),
+        (Some(why), None) => Ending::ChildDeath(why.clone()),
+        (None, None) => Ending::Completed,
+    };
     write_telemetry_csv(&out.join("telemetry.csv"), &rows)
         .with_context(|| format!("cannot write {}", out.join("telemetry.csv").display()))?;
-    let report = Report::new(&config, &rows, timing, faults, interrupted);
+    let report = Report::new(&config, &rows, timing, faults, interrupted).ended(&ending);
     report
         .write(&out.join("report.json"))
         .with_context(|| format!("cannot write {}", out.join("report.json").display()))?;
@@ -464,7 +474,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     if interrupted {
         return Ok(signals.exit_code());
     }
-    if let Some(why) = failure {
+    if let (Some(why), None) = (&failure, fallen_at) {
         eprintln!("afsmc: the run failed: {why} (see {})", out.display());
         return Ok(ExitCode::from(1));
     }
@@ -514,13 +524,15 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         &options,
         &signals.stop,
     )?;
-    let report = Report::new(
+    let mut report = Report::new(
         &config,
         &[],
         outcome.timing.clone(),
         outcome.faults.clone(),
         outcome.interrupted,
     );
+    // A soak keeps no rows: the ticks that ran are those timed and those skipped.
+    report.ticks = outcome.loop_timing.lateness.count() + outcome.timing.overruns;
     let environment = soak_report_mod::Environment::probe(
         &config,
         args.load,
