@@ -13,6 +13,8 @@ pub const BASIS_UNDERFLOW: u32 = 1 << 3;
 pub const NON_FINITE_CONTROL: u32 = 1 << 4;
 /// Controller: the state sample was rejected (not finite or out of its physical range).
 pub const REJECTED_STATE: u32 = 1 << 5;
+/// Controller: this control answers a warm-up state (u = 0; it answers no tick).
+pub const WARMUP_ANSWER: u32 = 1 << 7;
 /// Controller: u was held to the rate limit |Δu| ≤ u-rate-max-per-tick.
 pub const RATE_LIMITED: u32 = 1 << 6;
 
@@ -26,6 +28,11 @@ pub const FALLEN: u32 = 1 << 18;
 pub const SKIPPED_TICK: u32 = 1 << 19;
 /// Plant: a fault was injected at this tick on purpose (`[faults]` in the configuration).
 pub const INJECTED_FAULT: u32 = 1 << 20;
+/// Plant, on a state: a warm-up exchange before tick 0, not a tick (docs/wire.md §5.1).
+pub const WARMUP: u32 = 1 << 23;
+
+/// The sequence numbers of warm-up states: far above any tick's.
+pub const WARMUP_SEQ_BASE: u64 = 1 << 62;
 /// Plant: the u applied was clipped to the plant's own actuator limit (`plant.actuator-u-max`).
 pub const ACTUATOR_LIMITED: u32 = 1 << 21;
 /// Plant, also in PlantState: the rate x2 is not measured (`x2_rad_s` is NaN); only the

@@ -331,6 +331,14 @@ impl PlantPort {
                 self.counters.foreign += 1;
             } else if input.wire_version != WIRE_VERSION {
                 self.counters.wrong_version += 1;
+            } else if input.flags & flags::WARMUP_ANSWER != 0 {
+                // The answer to a warm-up state: taken only while warming up, for its seq.
+                if input.seq == seq && input.epoch == self.epoch && found.is_none() {
+                    found = Some((input, received_ns));
+                }
+            } else if seq >= flags::WARMUP_SEQ_BASE {
+                // Warming up: a control that answers a tick cannot be for us yet.
+                self.counters.late += 1;
             } else if input.flags & flags::SAFE_STATE != 0 {
                 self.counters.safe_state += 1;
             } else if input.epoch != self.epoch {
@@ -386,6 +394,41 @@ impl PlantPort {
                 }
             }
         }
+    }
+
+    /// The warm-up before tick 0 (docs/wire.md §5.1): `exchanges` states flagged WARMUP,
+    /// at the true state `(x1, x2)`, each answered by the controller without a step of its
+    /// law, one period apart in realtime (back to back in lockstep), so that the first
+    /// ticks find the connections, the caches and the scheduler's path warm. Returns how
+    /// many were answered within a period (within `lockstep_timeout_ns` in lockstep).
+    pub fn warm_up(
+        &mut self,
+        exchanges: u32,
+        state: (f64, f64),
+        lockstep_timeout_ns: Option<u64>,
+        stop: &AtomicBool,
+    ) -> Result<u64, IpcError> {
+        let mut answered = 0;
+        let mut next = iox::monotonic_ns();
+        for i in 0..u64::from(exchanges) {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if lockstep_timeout_ns.is_none() {
+                iox::sleep_until_ns(next);
+                next += self.period_ns;
+            }
+            let seq = flags::WARMUP_SEQ_BASE + i;
+            let published = self.publish_state(seq, 0.0, state.0, state.1, flags::WARMUP)?;
+            let deadline = published + lockstep_timeout_ns.unwrap_or(self.period_ns);
+            if let Take::Control { .. } = self.take_control(seq, deadline, stop)? {
+                answered += 1;
+            }
+        }
+        // What the warm-up left is not a tick's business.
+        self.answered = None;
+        self.early = None;
+        Ok(answered)
     }
 
     /// Publishes the plant's counters (at least once a second and at exit).

@@ -8,12 +8,12 @@
 use iceoryx2::prelude::*;
 
 /// The version of the wire layout; part of every type name.
-pub const WIRE_VERSION: u32 = 1;
+pub const WIRE_VERSION: u32 = 2;
 
 /// The plant's state at one tick. Published by the plant on `afsmc/<instance>/state`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/PlantState/v1")]
+#[type_name("afsmc/PlantState/v2")]
 pub struct PlantState {
     /// Changes whenever a plant process starts (any value; a new one means seq restarts).
     pub epoch: u64,
@@ -37,7 +37,7 @@ pub struct PlantState {
 /// The control answering one state. Published by the controller on `afsmc/<instance>/control`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/ControlInput/v1")]
+#[type_name("afsmc/ControlInput/v2")]
 pub struct ControlInput {
     /// The epoch and seq of the state this answers (for a safe-state control: the last seen).
     pub epoch: u64,
@@ -57,7 +57,7 @@ pub struct ControlInput {
 /// What the controller computed at one tick. On `afsmc/<instance>/telemetry/controller`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/ControllerTelemetry/v1")]
+#[type_name("afsmc/ControllerTelemetry/v2")]
 pub struct ControllerTelemetry {
     pub epoch: u64,
     pub seq: u64,
@@ -84,7 +84,7 @@ pub struct ControllerTelemetry {
 /// What only the plant knows at one tick. On `afsmc/<instance>/telemetry/plant`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/PlantTelemetry/v1")]
+#[type_name("afsmc/PlantTelemetry/v2")]
 pub struct PlantTelemetry {
     pub epoch: u64,
     pub seq: u64,
@@ -147,13 +147,15 @@ pub struct ControllerStatus {
     pub foreign_samples: u64,
     /// States whose period differs from this controller's (also counted in `rejected`).
     pub wrong_period: u64,
+    /// Warm-up states answered (docs/wire.md §5.1).
+    pub warmup_answered: u64,
 }
 
 /// The plant's counters, published at least once a second and at exit on
 /// `afsmc/<instance>/status/plant`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("afsmc/PlantStatus/v1")]
+#[type_name("afsmc/PlantStatus/v2")]
 pub struct PlantStatus {
     pub pid: u32,
     pub wire_version: u32,
@@ -176,6 +178,9 @@ pub struct PlantStatus {
     /// Faults injected: states not published, states published with NaN.
     pub dropped_states: u64,
     pub corrupted_states: u64,
+    /// The warm-up before tick 0 (docs/wire.md §5.1): exchanges sent, and answered in time.
+    pub warmup_exchanges: u64,
+    pub warmup_answered: u64,
 }
 
 /// The names of one instance's services.
@@ -239,8 +244,8 @@ mod tests {
         assert_eq!(size_of::<ControlInput>(), 48);
         assert_eq!(size_of::<ControllerTelemetry>(), 120);
         assert_eq!(size_of::<PlantTelemetry>(), 104);
-        assert_eq!(size_of::<ControllerStatus>(), 136);
-        assert_eq!(size_of::<PlantStatus>(), 112);
+        assert_eq!(size_of::<ControllerStatus>(), 144);
+        assert_eq!(size_of::<PlantStatus>(), 128);
         assert_eq!(align_of::<PlantState>(), 8);
         assert_eq!(std::mem::offset_of!(PlantState, flags), 56);
         assert_eq!(std::mem::offset_of!(ControlInput, u), 32);

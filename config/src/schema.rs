@@ -173,6 +173,8 @@ pub struct TimingConfig {
     pub missed_tick_policy: MissedTickPolicy,
     pub startup_timeout_ms: u64,
     pub lockstep_timeout_ms: u64,
+    /// Exchanges before tick 0 that are not ticks (docs/wire.md §5.1); 0 for none.
+    pub warmup_exchanges: u32,
 }
 
 impl Default for TimingConfig {
@@ -186,6 +188,7 @@ impl Default for TimingConfig {
             missed_tick_policy: MissedTickPolicy::Skip,
             startup_timeout_ms: 10_000,
             lockstep_timeout_ms: 10_000,
+            warmup_exchanges: 20,
         }
     }
 }

@@ -64,6 +64,12 @@ impl Config {
             "0 or 1",
         );
         check(
+            t.warmup_exchanges <= 10_000,
+            "timing.warmup-exchanges",
+            t.warmup_exchanges.to_string(),
+            "0 (none) to 10000 (ten seconds at 1 kHz)",
+        );
+        check(
             t.watchdog_ns <= MAX_WAIT_MS * 1_000_000,
             "timing.watchdog-ns",
             t.watchdog_ns.to_string(),

@@ -182,6 +182,21 @@ pub fn run(
             .filter(|(s, _)| s.epoch == sample.epoch)
             .count() as u64;
 
+        // A warm-up state (docs/wire.md §5.1) is answered at once with u = 0 and changes
+        // nothing else: no step of the law, no sequence, no telemetry, no watchdog.
+        if sample.flags & flags::WARMUP != 0 && sample.wire_version == WIRE_VERSION {
+            port.publish_control(ControlInput {
+                epoch: sample.epoch,
+                seq: sample.seq,
+                state_publish_ns: sample.publish_ns,
+                publish_ns: iox::monotonic_ns(),
+                u: 0.0,
+                flags: flags::WARMUP_ANSWER,
+                wire_version: WIRE_VERSION,
+            })?;
+            status.warmup_answered += 1;
+            continue;
+        }
         // Validate, then believe: nothing of a sample (seq, epoch, period) is taken into
         // the loop's state before the whole sample is found valid. A rejected sample
         // changes nothing but its counters (and is recorded, flagged, in telemetry).

@@ -38,33 +38,33 @@ import tomllib
 import iceoryx2 as iox2
 
 # --- docs/wire.md §3: the messages, byte for byte -------------------------------------
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 U32, U64, I64, F64 = ctypes.c_uint32, ctypes.c_uint64, ctypes.c_int64, ctypes.c_double
 
 
 class PlantState(ctypes.Structure):
-    """afsmc/PlantState/v1 (§3.1): one per published tick, from the plant."""
+    """afsmc/PlantState/v2 (§3.1): one per published tick, from the plant."""
     _fields_ = [("epoch", U64), ("seq", U64), ("period_ns", U64), ("publish_ns", U64),
                 ("t_s", F64), ("x1_rad", F64), ("x2_rad_s", F64),
                 ("flags", U32), ("wire_version", U32)]
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantState/v1"
+        return "afsmc/PlantState/v2"
 
 
 class ControlInput(ctypes.Structure):
-    """afsmc/ControlInput/v1 (§3.2): the controller's answer to one state."""
+    """afsmc/ControlInput/v2 (§3.2): the controller's answer to one state."""
     _fields_ = [("epoch", U64), ("seq", U64), ("state_publish_ns", U64), ("publish_ns", U64),
                 ("u", F64), ("flags", U32), ("wire_version", U32)]
 
     @staticmethod
     def type_name():
-        return "afsmc/ControlInput/v1"
+        return "afsmc/ControlInput/v2"
 
 
 class PlantTelemetry(ctypes.Structure):
-    """afsmc/PlantTelemetry/v1 (§3.4): what only the plant knows, one row per tick."""
+    """afsmc/PlantTelemetry/v2 (§3.4): what only the plant knows, one row per tick."""
     _fields_ = [("epoch", U64), ("seq", U64), ("t_s", F64), ("x1_rad", F64),
                 ("x2_rad_s", F64), ("f", F64), ("g", F64), ("d", F64), ("u_applied", F64),
                 ("u_received", F64), ("round_trip_ns", U64), ("lateness_ns", I64),
@@ -72,30 +72,31 @@ class PlantTelemetry(ctypes.Structure):
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantTelemetry/v1"
+        return "afsmc/PlantTelemetry/v2"
 
 
 class PlantStatus(ctypes.Structure):
-    """afsmc/PlantStatus/v1 (§3.6): the plant's counters, every second and at exit."""
+    """afsmc/PlantStatus/v2 (§3.6): the plant's counters, every second and at exit."""
     _fields_ = [("pid", U32), ("wire_version", U32), ("final_status", U32), ("foreign_controls", U32),
                 ("epoch", U64), ("ticks", U64), ("deadline_misses", U64),
                 ("skipped_ticks", U64), ("duplicate_controls", U64), ("late_controls", U64),
                 ("other_epoch_controls", U64), ("safe_state_controls", U64),
                 ("wrong_version_controls", U64), ("lost_telemetry", U64),
-                ("dropped_states", U64), ("corrupted_states", U64)]
+                ("dropped_states", U64), ("corrupted_states", U64),
+                ("warmup_exchanges", U64), ("warmup_answered", U64)]
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantStatus/v1"
+        return "afsmc/PlantStatus/v2"
 
 
 # iceoryx2 compares type name, size and alignment; a wrong field would fail here first.
 for message, size in [(PlantState, 64), (ControlInput, 48), (PlantTelemetry, 104),
-                      (PlantStatus, 112)]:
+                      (PlantStatus, 128)]:
     assert ctypes.sizeof(message) == size and ctypes.alignment(message) == 8, message
 
 # §4: the flag bits a plant reads (SAFE_STATE) and sets.
-SAFE_STATE = 1 << 0
+SAFE_STATE, WARMUP_ANSWER = 1 << 0, 1 << 7
 DEADLINE_MISS, CONTROL_REFUSED, FALLEN = 1 << 16, 1 << 17, 1 << 18
 SKIPPED_TICK, INJECTED_FAULT = 1 << 19, 1 << 20
 
@@ -260,6 +261,8 @@ class Ports:
                 self.counts["wrong_version"] += 1
             elif c.flags & SAFE_STATE:  # §5.8: answers no tick
                 self.counts["safe_state"] += 1
+            elif c.flags & WARMUP_ANSWER:  # §5.1: answers a warm-up state, not a tick
+                pass
             elif c.epoch != self.epoch:
                 self.counts["other_epoch"] += 1
             elif c.seq == seq and found is None:
@@ -462,7 +465,7 @@ def run(config, instance, stop):
             ports.status.send_copy(PlantStatus(
                 os.getpid(), WIRE_VERSION, int(final), 0, epoch, k, n["misses"], n["skipped"],
                 c["duplicate"], c["late"], c["other_epoch"], c["safe_state"],
-                c["wrong_version"], n["lost_telemetry"], n["dropped"], n["corrupted"]))
+                c["wrong_version"], n["lost_telemetry"], n["dropped"], n["corrupted"], 0, 0))
 
         def telemetry(k, t, f, g, d, u, answer, rtt, lateness, flags, wait):
             row = PlantTelemetry(epoch, k, t, plant.x1, plant.x2, f, g, d, u,

@@ -147,6 +147,10 @@ fn lockstep_telemetry_equals_inprocess_bit_for_bit() {
         }
         let (ra, rb) = (report(&a), report(&b));
         assert_eq!(ra["tracking"], rb["tracking"], "{profile}: metrics differ");
+        // The warm-up ran before tick 0, every exchange answered, and changed nothing.
+        assert_eq!(rb["timing"]["warmup"]["exchanges"], 20, "{}", rb["timing"]);
+        assert_eq!(rb["timing"]["warmup"]["answered"], 20, "{}", rb["timing"]);
+        assert_eq!(ra["timing"]["warmup"], serde_json::Value::Null);
         assert_eq!(rb["timing"]["deadline_misses"], 0);
         assert!(rb["timing"]["round_trip_us"]["count"].as_u64().unwrap() >= 20000);
     }
@@ -191,6 +195,11 @@ fn realtime_equals_lockstep_up_to_the_first_reported_miss() {
     // entry in a report always means a real loss of the plant.
     assert_eq!(r["faults"]["safe_state_entries"], 0, "{}", r["faults"]);
     assert_eq!(r["ended_by"], "completed");
+    // The warm-up's own record: 20 exchanges before tick 0 (answered in time or not: a
+    // loaded machine may make one late, which is what the warm-up is there to absorb).
+    let warmup = &r["timing"]["warmup"];
+    assert_eq!(warmup["exchanges"], 20, "{warmup}");
+    assert!(warmup["answered"].as_u64() <= Some(20), "{warmup}");
     let first_miss = r["timing"]["first_miss_ticks"]
         .as_array()
         .unwrap()

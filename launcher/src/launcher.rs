@@ -21,7 +21,9 @@ use afsmc_config::Config;
 use afsmc_config::PlantKind;
 use iceoryx2::prelude::PortFactory as _;
 
-use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing};
+use crate::record::{
+    event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing, Warmup,
+};
 use crate::timing::{run_probe, LoopTiming, Probe};
 
 /// Why a two-process run could not be carried out.
@@ -931,6 +933,16 @@ pub fn run_two_process(
         + collected.foreign_rows;
     let mut timing = loop_timing.timing(probe.as_ref().map(|p| &p.lateness));
     timing.lost_telemetry_rows = lost_rows;
+    // The first plant process's warm-up (a restarted plant warms up again).
+    timing.warmup = collected
+        .board
+        .plant
+        .values()
+        .min_by_key(|p| p.epoch)
+        .map(|p| Warmup {
+            exchanges: p.warmup_exchanges,
+            answered: p.warmup_answered,
+        });
     timing.lost_samples = collected.board.controller_sum(|c| c.lost);
     timing.duplicate_samples = collected.board.controller_sum(|c| c.duplicates)
         + collected.board.plant_sum(|p| p.duplicate_controls);

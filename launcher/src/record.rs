@@ -121,6 +121,15 @@ pub struct ChildExit {
     pub at_tick: Option<u64>,
 }
 
+/// `timing.warmup`: the exchanges before tick 0 that are not ticks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Warmup {
+    /// Sent by the plant.
+    pub exchanges: u64,
+    /// Answered within a period (realtime) or the lockstep timeout.
+    pub answered: u64,
+}
+
 /// `report.json`'s `faults` block.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Faults {
@@ -287,6 +296,9 @@ pub struct Timing {
     pub overruns: u64,
     pub first_miss_ticks: Vec<u64>,
     pub worst_miss_tick: Option<u64>,
+    /// The warm-up before tick 0 (docs/wire.md §5.1), as the plant recorded it; null
+    /// in-process.
+    pub warmup: Option<Warmup>,
     /// What recording costs the loop, measured in the same run (two-process modes).
     pub recording: Option<RecordingCost>,
 }

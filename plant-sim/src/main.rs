@@ -119,9 +119,24 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
     let lockstep = config.run.mode == Mode::Lockstep;
     let ticks = tick_count(config.run.duration_s, period_ns);
     let lockstep_timeout_ns = config.timing.lockstep_timeout_ms * 1_000_000;
+    // A few exchanges that are not ticks, so tick 0 finds everything warm (wire.md §5.1).
+    let warmup = config.timing.warmup_exchanges;
+    let warmed = port.warm_up(
+        warmup,
+        (
+            config.plant.initial_angle_rad,
+            config.plant.initial_rate_rad_s,
+        ),
+        lockstep.then_some(lockstep_timeout_ns),
+        &stop,
+    )?;
+    tracing::info!(exchanges = warmup, answered = warmed, "warmed up");
     let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
     let mut plant = config.plant_tick();
-    let mut counts = Counts::default();
+    let mut counts = Counts {
+        warmup: (u64::from(warmup), warmed),
+        ..Counts::default()
+    };
     tracing::info!(ticks, "running");
 
     let faults = &config.faults;
@@ -264,6 +279,8 @@ struct Counts {
     corrupted: u64,
     /// Ticks whose u the plant's own actuator limit clipped (plant.actuator-u-max).
     actuator_limited: u64,
+    /// Warm-up exchanges sent and answered.
+    warmup: (u64, u64),
 }
 
 impl Counts {
@@ -291,6 +308,8 @@ impl Counts {
             lost_telemetry: self.lost_telemetry,
             dropped_states: self.dropped,
             corrupted_states: self.corrupted,
+            warmup_exchanges: self.warmup.0,
+            warmup_answered: self.warmup.1,
         })?;
         Ok(())
     }
