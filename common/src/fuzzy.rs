@@ -222,6 +222,152 @@ pub struct FuzzyBasis {
     memberships: [[Membership; MAX_TERMS]; MAX_INPUTS],
     rules: usize,
     antecedents: [[u8; MAX_INPUTS]; MAX_RULES],
+    /// The fast path, when the rule base has its shape (see [`GaussianGrid`]).
+    grid: Option<GaussianGrid>,
+}
+
+/// How [`FuzzyBasis::evaluate`] computes a rule base, chosen once when it is compiled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EvaluationPath {
+    /// Every rule of the grid over Gaussian terms, equally spaced with one width on each
+    /// input: two `exp` per input and a recurrence, then the outer product of the
+    /// memberships (the paper's ξ, and liu's).
+    GaussianGrid,
+    /// Any other rule base: each membership on its own, each rule's product from its
+    /// antecedents.
+    General,
+}
+
+/// Largest spacing between neighbouring centres, in widths, the fast path takes: the
+/// ratio of two neighbours' memberships then stays a normal number (e^(−2·δ²) ≥ e^(−72)).
+const GRID_MAX_SPACING_IN_WIDTHS: f64 = 6.0;
+
+/// The precomputed constants of one input of a [`GaussianGrid`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct GridAxis {
+    terms: usize,
+    centers: [f64; MAX_TERMS],
+    first_center: f64,
+    /// 1/d, d the spacing of the centres.
+    inv_spacing: f64,
+    /// σ, the common width (z is divided by it, as the general path does: the anchor's
+    /// membership is then the same bit for bit).
+    width: f64,
+    /// 2·δ with δ = d/σ, the spacing in widths.
+    two_delta: f64,
+    /// p = e^(−δ²).
+    p: f64,
+    /// q = e^(−2·δ²), the ratio between consecutive ratios of neighbouring memberships.
+    q: f64,
+}
+
+/// A grid of Gaussians with equally spaced centres and one width on each input.
+///
+/// With z_j = (x − c_j)/σ, c_j = c_0 + j·d and δ = d/σ, neighbouring memberships have the
+/// ratio μ_{j+1}/μ_j = e^(2·z_j·δ − δ²), and consecutive ratios differ by the constant
+/// factor q = e^(−2·δ²). So from the nearest centre m, μ_m = e^(−z_m²) and E = e^(2·z_m·δ)
+/// (two `exp`) give every other membership by multiplications, with p = e^(−δ²): upwards
+/// by the ratios p·E, p·E·q, p·E·q², …, downwards by p/E, p·q/E, …. Starting at the
+/// nearest centre keeps every ratio ≤ 1 inside the grid, so nothing overflows and the
+/// memberships that matter carry the fewest roundings; the constants p and q are computed
+/// once, when the rule base is compiled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct GaussianGrid {
+    axes: [GridAxis; MAX_INPUTS],
+}
+
+impl GridAxis {
+    /// The axis if its terms are Gaussians of one width whose centres rise by equal steps
+    /// (to a few ulp of the largest centre).
+    fn detect(memberships: &[Membership]) -> Option<GridAxis> {
+        let mut centers = [0.0; MAX_TERMS];
+        let mut width = None;
+        for (t, m) in memberships.iter().enumerate() {
+            let Membership::Gaussian { center, width: w } = *m else {
+                return None;
+            };
+            match width {
+                None => width = Some(w),
+                Some(first) if first == w => {}
+                Some(_) => return None,
+            }
+            centers[t] = center;
+        }
+        let width = width?;
+        let n = memberships.len();
+        let c0 = centers[0];
+        let spacing = if n > 1 {
+            (centers[n - 1] - c0) / (n - 1) as f64
+        } else {
+            // One term: no neighbour, the recurrence is never used.
+            width
+        };
+        if !(spacing > 0.0) {
+            return None;
+        }
+        let scale = centers[..n].iter().fold(spacing, |a, c| a.max(c.abs()));
+        let tolerance = 8.0 * f64::EPSILON * scale;
+        for (j, c) in centers[..n].iter().enumerate() {
+            if !((c - (c0 + j as f64 * spacing)).abs() <= tolerance) {
+                return None;
+            }
+        }
+        let delta = spacing / width;
+        if !(delta <= GRID_MAX_SPACING_IN_WIDTHS) {
+            return None;
+        }
+        Some(GridAxis {
+            terms: n,
+            centers,
+            first_center: c0,
+            inv_spacing: 1.0 / spacing,
+            width,
+            two_delta: 2.0 * delta,
+            p: (-(delta * delta)).exp(),
+            q: (-2.0 * delta * delta).exp(),
+        })
+    }
+
+    /// The nearest centre m to `x` and z_m = (x − c_m)/σ. NaN gives m = 0 (`max` ignores
+    /// it), ±∞ an end: the sums are then NaN or 0, fail the underflow test, and the
+    /// general path decides.
+    #[inline(always)]
+    fn anchor(&self, x: f64) -> (usize, f64) {
+        let m = ((x - self.first_center) * self.inv_spacing + 0.5)
+            .max(0.0)
+            .min((self.terms - 1) as f64) as usize;
+        (m, (x - self.centers[m]) / self.width)
+    }
+
+    /// Every membership of the axis into `mu`, from the nearest centre `m`, its
+    /// membership `top` = e^(−z_m²) and `e` = e^(2·z_m·δ); returns their sum.
+    ///
+    /// Branch-free in the state: both chains (upwards and downwards from m) are computed
+    /// over the whole axis, and each membership picked by its distance from m.
+    #[inline(always)]
+    fn chains(&self, m: usize, top: f64, e: f64, mu: &mut [f64; MAX_TERMS]) -> f64 {
+        const MID: usize = MAX_TERMS - 1;
+        let n = self.terms;
+        // chains[MID + k] = μ_{m+k}, for k from −(n − 1) to n − 1.
+        let mut chains = [0.0; 2 * MAX_TERMS - 1];
+        chains[MID] = top;
+        let (mut up, mut down) = (top, top);
+        let (mut up_ratio, mut down_ratio) = (self.p * e, self.p / e);
+        for k in 1..n {
+            up *= up_ratio;
+            down *= down_ratio;
+            chains[MID + k] = up;
+            chains[MID - k] = down;
+            up_ratio *= self.q;
+            down_ratio *= self.q;
+        }
+        let mut sum = 0.0;
+        for (j, mu) in mu[..n].iter_mut().enumerate() {
+            *mu = chains[MID - m + j];
+            sum += *mu;
+        }
+        sum
+    }
 }
 
 impl FuzzyBasis {
@@ -247,6 +393,7 @@ impl FuzzyBasis {
             memberships: [[placeholder; MAX_TERMS]; MAX_INPUTS],
             rules: 0,
             antecedents: [[0; MAX_INPUTS]; MAX_RULES],
+            grid: None,
         };
         for (v, input) in spec.inputs.iter().enumerate() {
             if input.terms.is_empty() || input.terms.len() > MAX_TERMS {
@@ -337,7 +484,42 @@ impl FuzzyBasis {
                 basis.rules = list.len();
             }
         }
+        basis.grid = basis.detect_grid();
         Ok(basis)
+    }
+
+    /// The fast path's constants if every rule of the full grid is there, in grid order,
+    /// and every input is a [`GridAxis`].
+    fn detect_grid(&self) -> Option<GaussianGrid> {
+        let count: usize = self.terms[..self.inputs].iter().product();
+        if self.rules != count || self.inputs == 0 {
+            return None;
+        }
+        // Grid order: the first input outer, the last inner.
+        for r in 0..count {
+            let mut rest = r;
+            for v in (0..self.inputs).rev() {
+                if self.antecedents[r][v] as usize != rest % self.terms[v] {
+                    return None;
+                }
+                rest /= self.terms[v];
+            }
+        }
+        let placeholder = GridAxis {
+            terms: 1,
+            centers: [0.0; MAX_TERMS],
+            first_center: 0.0,
+            inv_spacing: 1.0,
+            width: 1.0,
+            two_delta: 0.0,
+            p: 1.0,
+            q: 1.0,
+        };
+        let mut axes = [placeholder; MAX_INPUTS];
+        for v in 0..self.inputs {
+            axes[v] = GridAxis::detect(&self.memberships[v][..self.terms[v]])?;
+        }
+        Some(GaussianGrid { axes })
     }
 
     /// Number of rules, the used length of the basis vector.
@@ -345,8 +527,89 @@ impl FuzzyBasis {
         self.rules
     }
 
-    /// Evaluates the normalised basis at `x` into `out` (entries past the rule count are zeroed).
+    /// Which path [`FuzzyBasis::evaluate`] takes for this rule base.
+    pub fn path(&self) -> EvaluationPath {
+        if self.grid.is_some() {
+            EvaluationPath::GaussianGrid
+        } else {
+            EvaluationPath::General
+        }
+    }
+
+    /// Evaluates the normalised basis at `x` into `out` (entries past the rule count are
+    /// zeroed), by the fast path where the rule base has its shape ([`FuzzyBasis::path`]).
+    /// The two paths agree to a few ulp (the tests say how closely).
+    #[inline]
     pub fn evaluate(
+        &self,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+    ) -> BasisEval {
+        match &self.grid {
+            Some(grid) => self.evaluate_grid(grid, x, normalisation, out),
+            None => self.evaluate_general(x, normalisation, out),
+        }
+    }
+
+    /// The fast path: memberships per input, their outer product, and one reciprocal of
+    /// the sum, which is the product of the per-input sums.
+    #[inline]
+    fn evaluate_grid(
+        &self,
+        grid: &GaussianGrid,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+    ) -> BasisEval {
+        let mut mu = [[0.0; MAX_TERMS]; MAX_INPUTS];
+        let [a0, a1] = &grid.axes;
+        let (m0, z0) = a0.anchor(x[0]);
+        // Both inputs' `exp` calls before any of their results is used: the processor
+        // overlaps them.
+        let sum = if self.inputs == 2 {
+            let (m1, z1) = a1.anchor(x[1]);
+            let top0 = (-(z0 * z0)).exp();
+            let top1 = (-(z1 * z1)).exp();
+            let e0 = (a0.two_delta * z0).exp();
+            let e1 = (a1.two_delta * z1).exp();
+            let [mu0, mu1] = &mut mu;
+            a0.chains(m0, top0, e0, mu0) * a1.chains(m1, top1, e1, mu1)
+        } else {
+            let top0 = (-(z0 * z0)).exp();
+            let e0 = (a0.two_delta * z0).exp();
+            a0.chains(m0, top0, e0, &mut mu[0])
+        };
+        let underflow = !(sum >= SUM_UNDERFLOW);
+        let scale = match normalisation {
+            Normalisation::Offset(offset) => 1.0 / (sum + offset),
+            Normalisation::Exact if !underflow => 1.0 / sum,
+            // The log domain, as the general path does it (the plain sum is 0/0 here).
+            Normalisation::Exact => return self.evaluate_general(x, normalisation, out),
+        };
+        let out = out.as_mut_slice();
+        out[self.rules..].fill(0.0);
+        if self.inputs == 1 {
+            for (o, m) in out.iter_mut().zip(&mu[0][..self.terms[0]]) {
+                *o = m * scale;
+            }
+        } else {
+            let inner = self.terms[1];
+            for i in 0..self.terms[0] {
+                let a = mu[0][i] * scale;
+                let row = &mut out[i * inner..(i + 1) * inner];
+                for (o, b) in row.iter_mut().zip(&mu[1][..inner]) {
+                    *o = a * b;
+                }
+            }
+        }
+        BasisEval { underflow }
+    }
+
+    /// The general path, for any rule base: each membership on its own, each rule's
+    /// strength from its antecedents, each divided by the normaliser. Public so that the
+    /// fast path can be compared with it.
+    pub fn evaluate_general(
         &self,
         x: &[f64; MAX_INPUTS],
         normalisation: Normalisation,
@@ -358,8 +621,9 @@ impl FuzzyBasis {
                 mu[v][t] = self.memberships[v][t].value(x[v]);
             }
         }
-        // A slice fill is a memset; nalgebra's `fill` walks a generic iterator, ~60 ns here.
-        out.as_mut_slice().fill(0.0);
+        // Slice operations: nalgebra's generic iterators cost ~60 ns over 49 entries here.
+        let out = out.as_mut_slice();
+        out[self.rules..].fill(0.0);
         let mut sum = 0.0;
         for r in 0..self.rules {
             let mut strength = 1.0;
@@ -373,13 +637,13 @@ impl FuzzyBasis {
         match normalisation {
             Normalisation::Offset(offset) => {
                 let denominator = sum + offset;
-                for r in 0..self.rules {
-                    out[r] /= denominator;
+                for o in &mut out[..self.rules] {
+                    *o /= denominator;
                 }
             }
             Normalisation::Exact if !underflow => {
-                for r in 0..self.rules {
-                    out[r] /= sum;
+                for o in &mut out[..self.rules] {
+                    *o /= sum;
                 }
             }
             Normalisation::Exact => self.softmax(x, out),
@@ -388,7 +652,7 @@ impl FuzzyBasis {
     }
 
     /// The normalised strengths from log-strengths, shifted by their maximum before exp.
-    fn softmax(&self, x: &[f64; MAX_INPUTS], out: &mut Basis) {
+    fn softmax(&self, x: &[f64; MAX_INPUTS], out: &mut [f64]) {
         let mut log_mu = [[0.0; MAX_TERMS]; MAX_INPUTS];
         for v in 0..self.inputs {
             for t in 0..self.terms[v] {
@@ -616,7 +880,244 @@ mod tests {
         assert_eq!(trap.value(-1.0), 0.0);
     }
 
+    /// The proptest's bounds (module doc of the test: `disagreement`).
+    const OF_TOP_TOL: f64 = 128.0;
+    const OF_ENTRY_TOL: f64 = 16.0;
+
+    /// A grid rule base of `n[v]` Gaussians on each input, centres c0 + j·d, width d/δ.
+    fn grid_spec(n: &[usize], c0: &[f64], d: &[f64], delta: &[f64]) -> BasisSpec {
+        BasisSpec {
+            inputs: (0..n.len())
+                .map(|v| Input {
+                    name: format!("x{v}"),
+                    terms: (0..n[v])
+                        .map(|j| {
+                            gaussian_term(
+                                &format!("T{j}"),
+                                c0[v] + j as f64 * d[v],
+                                d[v] / delta[v],
+                            )
+                        })
+                        .collect(),
+                })
+                .collect(),
+            rules: Rules::Grid("grid".into()),
+        }
+    }
+
+    /// How far the fast path is from the general one at `x`, as two worst cases over the
+    /// used entries: the difference in units of f64::EPSILON times the largest entry, and
+    /// the difference in units of f64::EPSILON times the entry itself and 1 + |ln μ_r|,
+    /// μ_r the rule's raw strength (the rounding of the exponent, z², and of the
+    /// recurrence's factors, all grow with it: this is the conditioning of e^(−z²)).
+    fn disagreement(
+        b: &FuzzyBasis,
+        x: &[f64; 2],
+        n: Normalisation,
+    ) -> (f64, f64, BasisEval, BasisEval) {
+        let mut fast = Basis::from_element(7.0);
+        let mut general = Basis::from_element(7.0);
+        let ef = b.evaluate(x, n, &mut fast);
+        let eg = b.evaluate_general(x, n, &mut general);
+        let top = general.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let mut of_top = 0.0f64;
+        let mut of_entry = 0.0f64;
+        for r in 0..MAX_RULES {
+            let (f, g) = (fast[r], general[r]);
+            if r >= b.rules() {
+                assert_eq!((f, g), (0.0, 0.0), "entry {r} past the rules");
+                continue;
+            }
+            let raw: f64 = (0..b.inputs)
+                .map(|v| b.memberships[v][b.antecedents[r][v] as usize].value(x[v]))
+                .product();
+            let d = (f - g).abs();
+            of_top = of_top.max(d / (f64::EPSILON * top));
+            // Where the general path's raw strength or its entry is near the smallest
+            // normal number, its roundings are absolute, not relative.
+            let scale = g.abs() * (1.0 + raw.ln().abs());
+            let normal = f64::MIN_POSITIVE / f64::EPSILON;
+            if d > 0.0 && raw > normal && g.abs() > normal {
+                of_entry = of_entry.max(d / (f64::EPSILON * scale));
+            }
+        }
+        (of_top, of_entry, ef, eg)
+    }
+
+    #[test]
+    fn the_paper_xi_takes_the_fast_path_and_other_shapes_the_general_one() {
+        assert_eq!(xi().path(), EvaluationPath::GaussianGrid);
+        assert_eq!(phi(true).path(), EvaluationPath::General);
+        // One width differs.
+        let mut spec = paper_state_basis();
+        spec.inputs[1].terms[2].membership = Membership::Gaussian {
+            center: 0.0,
+            width: 0.2,
+        };
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // Centres not equally spaced.
+        let mut spec = paper_state_basis();
+        spec.inputs[0].terms[1].membership = Membership::Gaussian {
+            center: -0.25,
+            width: PI / 24.0,
+        };
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // Centres falling instead of rising.
+        let mut spec = paper_state_basis();
+        spec.inputs[0].terms.reverse();
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // A triangle among the Gaussians.
+        let mut spec = paper_state_basis();
+        spec.inputs[0].terms[4].membership = Membership::Triangular {
+            left: 0.4,
+            peak: 0.5,
+            right: 0.6,
+        };
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // Centres 7 widths apart: beyond the fast path's range.
+        let spec = grid_spec(&[3, 3], &[0.0, 0.0], &[1.0, 1.0], &[7.0, 2.0]);
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // A rule list that is not the whole grid, and one that is the grid in another order.
+        let mut spec = paper_state_basis();
+        let names = ["NB", "NS", "ZO", "PS", "PB"];
+        let grid: Vec<Vec<String>> = names
+            .iter()
+            .flat_map(|a| {
+                names
+                    .iter()
+                    .map(move |b| vec![a.to_string(), b.to_string()])
+            })
+            .collect();
+        spec.rules = Rules::List(grid[..24].to_vec());
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        let mut swapped = grid.clone();
+        swapped.swap(0, 1);
+        spec.rules = Rules::List(swapped);
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // The whole grid written out as a list, in grid order, is a grid.
+        spec.rules = Rules::List(grid);
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::GaussianGrid
+        );
+        // One input of Gaussians with one-term-per-rule rules in order.
+        let spec = BasisSpec {
+            inputs: grid_spec(&[4], &[-1.0], &[0.5], &[1.5]).inputs,
+            rules: Rules::List(vec![
+                vec!["T0".into()],
+                vec!["T1".into()],
+                vec!["T2".into()],
+                vec!["T3".into()],
+            ]),
+        };
+        assert_eq!(
+            FuzzyBasis::compile(&spec, 1).unwrap().path(),
+            EvaluationPath::GaussianGrid
+        );
+    }
+
+    #[test]
+    fn where_the_sum_underflows_the_fast_path_gives_the_general_result_exactly() {
+        let b = xi();
+        for x in [
+            [40.0 * PI, 0.0],
+            [-1e6, 3.0],
+            [f64::NAN, 0.0],
+            [f64::INFINITY, 0.0],
+            [0.0, f64::NEG_INFINITY],
+        ] {
+            for n in [Normalisation::Exact, Normalisation::Offset(0.001)] {
+                let mut fast = Basis::from_element(7.0);
+                let mut general = Basis::from_element(7.0);
+                let ef = b.evaluate(&x, n, &mut fast);
+                let eg = b.evaluate_general(&x, n, &mut general);
+                assert!(ef.underflow && eg.underflow, "{x:?}");
+                for r in 0..MAX_RULES {
+                    assert!(
+                        fast[r].to_bits() == general[r].to_bits()
+                            || (fast[r].is_nan() && general[r].is_nan()),
+                        "{x:?} {n:?} entry {r}: {} vs {}",
+                        fast[r],
+                        general[r]
+                    );
+                }
+            }
+        }
+    }
+
+    /// Over x1 ∈ [−1, 1] rad, x2 ∈ [−3, 3] rad/s (beyond every state of the profiles'
+    /// runs), both normalisations.
+    #[test]
+    fn the_fast_path_agrees_with_the_general_one_on_the_paper_xi() {
+        let b = xi();
+        let mut worst = (0.0f64, 0.0f64);
+        for i in 0..=400 {
+            for j in 0..=40 {
+                let x = [-1.0 + 2.0 * i as f64 / 400.0, -3.0 + 6.0 * j as f64 / 40.0];
+                for n in [Normalisation::Exact, Normalisation::Offset(0.001)] {
+                    let (a, r, ef, eg) = disagreement(&b, &x, n);
+                    assert_eq!(ef, eg);
+                    worst = (worst.0.max(a), worst.1.max(r));
+                }
+            }
+        }
+        // Measured: 4.40 ε of the largest entry, 4.10 ε·(1 + |ln μ|) of each entry.
+        assert!(worst.0 <= 8.0 && worst.1 <= 8.0, "{worst:?}");
+    }
+
     proptest! {
+        #[test]
+        fn fast_and_general_paths_agree_on_random_grids_and_states(
+            n1 in 1usize..=7,
+            n2 in 1usize..=7,
+            // The first centre, in spacings from where it would centre the grid on 0.
+            shift in prop::array::uniform2(-2.0f64..2.0),
+            d in prop::array::uniform2(0.01f64..1.0),
+            delta in prop::array::uniform2(0.2f64..6.0),
+            // Where the state is along each input: 0 and 1 are one and a half spacings
+            // before the first centre and after the last.
+            at in prop::array::uniform2(0.0f64..1.0),
+            offset in prop_oneof![Just(0.0), 0.0f64..0.01],
+            one_input in any::<bool>(),
+        ) {
+            let n = if one_input { vec![n1] } else { vec![n1, n2] };
+            let inputs = n.len();
+            let c0 = [
+                (shift[0] - (n1 as f64 - 1.0) / 2.0) * d[0],
+                (shift[1] - (n2 as f64 - 1.0) / 2.0) * d[1],
+            ];
+            let b = FuzzyBasis::compile(&grid_spec(&n, &c0, &d, &delta), inputs).unwrap();
+            prop_assert_eq!(b.path(), EvaluationPath::GaussianGrid);
+            let along = |v: usize, nv: usize| c0[v] + (at[v] * (nv as f64 + 2.0) - 1.5) * d[v];
+            let x = [along(0, n1), if one_input { 0.0 } else { along(1, n2) }];
+            let norm = if offset > 0.0 { Normalisation::Offset(offset) } else { Normalisation::Exact };
+            let (of_top, of_entry, ef, eg) = disagreement(&b, &x, norm);
+            prop_assert_eq!(ef, eg);
+            prop_assert!(of_top <= OF_TOP_TOL, "{} ε of the largest entry", of_top);
+            prop_assert!(of_entry <= OF_ENTRY_TOL, "{} ε·(1 + |ln μ|) of the entry", of_entry);
+        }
+
         #[test]
         fn xi_sums_to_one_everywhere(x1 in -1e6f64..1e6, x2 in -1e6f64..1e6) {
             let mut o = Basis::zeros();
