@@ -7,7 +7,8 @@
 //! over the millions of iterations criterion takes.
 //!
 //! `afsmc_parts` times the pieces of one AFSMC step on the same states, to say where
-//! the step's time goes.
+//! the step's time goes; `fuzzy_basis_xi_25_offset` takes the fast path of a Gaussian
+//! grid, `fuzzy_basis_xi_25_offset_general` the general path on the same rule base.
 
 // Set-up failures here are bugs in the built-in profiles: panicking is the report.
 #![allow(clippy::expect_used)]
@@ -131,6 +132,15 @@ fn parts(c: &mut Criterion) {
             i = (i + 1) % obs.len();
             let x = [obs[i].x1, obs[i].x2];
             black_box(xi_basis.evaluate(black_box(&x), offset, &mut out));
+            black_box(&out);
+        })
+    });
+    // The same ξ by the general path (what every rule base took before the fast path).
+    group.bench_function("fuzzy_basis_xi_25_offset_general", |b| {
+        b.iter(|| {
+            i = (i + 1) % obs.len();
+            let x = [obs[i].x1, obs[i].x2];
+            black_box(xi_basis.evaluate_general(black_box(&x), offset, &mut out));
             black_box(&out);
         })
     });

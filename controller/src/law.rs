@@ -2,7 +2,7 @@
 //! 15–17) and the classical SMC baselines (docs/control-problem.md).
 
 use afsmc_common::flags;
-use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation};
+use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation, MAX_RULES};
 use afsmc_config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
 pub use afsmc_model::{ControlOutput, Controller, Observation};
 use afsmc_model::{ControlTick, PendulumParams, Reference};
@@ -40,6 +40,51 @@ pub enum BuildError {
         #[source]
         source: BasisError,
     },
+}
+
+/// The entries of a basis or parameter vector as a fixed-size array (the hot path works
+/// on plain arrays, which the compiler unrolls and vectorises).
+#[inline(always)]
+fn entries(v: &Basis) -> &[f64; MAX_RULES] {
+    &v.data.0[0]
+}
+
+#[inline(always)]
+fn entries_mut(v: &mut Basis) -> &mut [f64; MAX_RULES] {
+    &mut v.data.0[0]
+}
+
+/// a·b over the first `len` entries, summed in nalgebra's order (eight partial sums over
+/// the whole blocks of eight, combined pairwise 0+4, 1+5, 2+6, 3+7, then the rest one by
+/// one), so the result is bit for bit what `a.rows(0, len).dot(&b.rows(0, len))` gives.
+#[inline(always)]
+fn dot(a: &[f64; MAX_RULES], b: &[f64; MAX_RULES], len: usize) -> f64 {
+    let (a, b) = (&a[..len], &b[..len]);
+    let mut acc = [0.0f64; 8];
+    let blocks = len / 8;
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut sum = 0.0;
+    sum += acc[0] + acc[4];
+    sum += acc[1] + acc[5];
+    sum += acc[2] + acc[6];
+    sum += acc[3] + acc[7];
+    for k in blocks * 8..len {
+        sum += a[k] * b[k];
+    }
+    sum
+}
+
+/// θ += a·v over the first `len` entries (the rest of v is zero, so the rest of θ would
+/// not change): nalgebra's `axpy(a, v, 1)` entry by entry.
+#[inline(always)]
+fn add_scaled(theta: &mut [f64; MAX_RULES], a: f64, v: &[f64; MAX_RULES], len: usize) {
+    for (t, x) in theta[..len].iter_mut().zip(&v[..len]) {
+        *t += a * x;
+    }
 }
 
 fn initial_theta(rules: usize, value: f64) -> Basis {
@@ -151,9 +196,11 @@ impl Controller for Afsmc {
         // Only the used entries: the 49-entry capacity costs ~35 ns per step otherwise.
         let (nx, ns) = (self.fuzzy_basis.rules(), self.switching_basis.rules());
         let offset = if g.offset > 0.0 { g.offset } else { 0.0 };
-        let f_hat = self.theta_f.rows(0, nx).dot(&self.xi.rows(0, nx));
-        let g_hat = self.theta_g.rows(0, nx).dot(&self.xi.rows(0, nx)) + offset;
-        let h_hat = self.theta_h.rows(0, ns).dot(&self.phi.rows(0, ns));
+        let xi = entries(&self.xi);
+        let phi = entries(&self.phi);
+        let f_hat = dot(entries(&self.theta_f), xi, nx);
+        let g_hat = dot(entries(&self.theta_g), xi, nx) + offset;
+        let h_hat = dot(entries(&self.theta_h), phi, ns);
 
         let g_used = if g.projection && g_hat < g.g_min {
             flag_bits |= flags::PROJECTION;
@@ -172,22 +219,21 @@ impl Controller for Afsmc {
 
         // Adaptive laws (15)–(17), one Euler step of the period, with the u published.
         let t = self.period_s;
-        self.theta_f.axpy(t * g.r1 * sf.s, &self.xi, 1.0);
+        add_scaled(entries_mut(&mut self.theta_f), t * g.r1 * sf.s, xi, nx);
         let theta_g_step = t * g.r2 * sf.s * u;
         if g.projection {
             // A θg update that would lower ĝ below g-min at the current ξ is not applied.
-            let delta_g_hat = theta_g_step * self.xi.dot(&self.xi);
+            // (ξ·ξ over the whole capacity, as before: the same sum, bit for bit.)
+            let delta_g_hat = theta_g_step * dot(xi, xi, MAX_RULES);
             if delta_g_hat < 0.0 && g_hat + delta_g_hat < g.g_min {
                 flag_bits |= flags::PROJECTION;
             } else {
-                self.theta_g.axpy(theta_g_step, &self.xi, 1.0);
+                add_scaled(entries_mut(&mut self.theta_g), theta_g_step, xi, nx);
             }
         } else {
-            self.theta_g.axpy(theta_g_step, &self.xi, 1.0);
+            add_scaled(entries_mut(&mut self.theta_g), theta_g_step, xi, nx);
         }
-        self.theta_h
-            .rows_mut(0, ns)
-            .axpy(t * g.r3 * sf.s, &self.phi.rows(0, ns), 1.0);
+        add_scaled(entries_mut(&mut self.theta_h), t * g.r3 * sf.s, phi, ns);
         if g.projection {
             let mut clipped = Self::clip_theta(&mut self.theta_f, nx, g.theta_max);
             clipped |= Self::clip_theta(&mut self.theta_g, nx, g.theta_max);
@@ -343,6 +389,47 @@ mod tests {
         assert!((tf.sum() - (2.5 + 0.001 * 5.0 * s)).abs() < 1e-14);
         assert!((tg.sum() - (2.5 + 0.001 * 1.0 * s * u)).abs() < 1e-12);
         assert!((th.sum() - (0.3 + 0.001 * 10.0 * s)).abs() < 1e-14);
+    }
+
+    /// The array forms are nalgebra's dot and axpy bit for bit (the θ update must not
+    /// change a run's figures).
+    #[test]
+    fn array_dot_and_update_equal_nalgebra_bit_for_bit() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for len in [1, 3, 7, 8, 9, 16, 25, 31, 48, 49] {
+            for _ in 0..200 {
+                let mut a = Basis::zeros();
+                let mut b = Basis::zeros();
+                for k in 0..len {
+                    a[k] = next() * 10f64.powf(3.0 * next());
+                    b[k] = next();
+                }
+                let expected = a.rows(0, len).dot(&b.rows(0, len));
+                assert_eq!(
+                    dot(entries(&a), entries(&b), len).to_bits(),
+                    expected.to_bits()
+                );
+                assert_eq!(
+                    dot(entries(&b), entries(&b), MAX_RULES).to_bits(),
+                    b.dot(&b).to_bits()
+                );
+                let scale = next();
+                let mut ours = a;
+                add_scaled(entries_mut(&mut ours), scale, entries(&b), len);
+                let mut theirs = a;
+                theirs.axpy(scale, &b, 1.0);
+                assert!(ours
+                    .iter()
+                    .zip(theirs.iter())
+                    .all(|(x, y)| x.to_bits() == y.to_bits()));
+            }
+        }
     }
 
     #[test]
