@@ -1,8 +1,16 @@
 //! Time on the tick grid, and durations as people write them.
 
 /// t_k = k·T in seconds, computed from the integer k (never accumulated).
+///
+/// k·T in 64 bits (584 years of nanoseconds) converts to f64 in one instruction, where
+/// the 128-bit product goes through a software routine; both conversions round the same
+/// integer to nearest, so the result is the same bit for bit.
+#[inline]
 pub fn tick_time_s(k: u64, period_ns: u64) -> f64 {
-    (u128::from(k) * u128::from(period_ns)) as f64 / 1e9
+    match k.checked_mul(period_ns) {
+        Some(ns) => ns as f64 / 1e9,
+        None => (u128::from(k) * u128::from(period_ns)) as f64 / 1e9,
+    }
 }
 
 /// N = round(D/T): the number of integration steps of a run of `duration_s`.
@@ -52,6 +60,26 @@ mod tests {
         assert_eq!(tick_time_s(20_000, 1_000_000), 20.0);
         assert_eq!(tick_count(20.0, 1_000_000), 20_000);
         assert_eq!(tick_count(0.5, 1_000_000), 500);
+    }
+
+    #[test]
+    fn the_64_bit_product_converts_as_the_128_bit_one() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        for _ in 0..100_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let k = state >> (state % 40);
+            let period = (state % 10_000_000_000).max(1);
+            let wide = (u128::from(k) * u128::from(period)) as f64 / 1e9;
+            assert_eq!(
+                tick_time_s(k, period).to_bits(),
+                wide.to_bits(),
+                "{k} · {period}"
+            );
+        }
+        let wide = (u128::from(u64::MAX) * 3) as f64 / 1e9;
+        assert_eq!(tick_time_s(u64::MAX, 3), wide);
     }
 
     #[test]

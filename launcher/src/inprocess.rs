@@ -29,7 +29,11 @@ pub fn run_inprocess(config: &Config, stop: &AtomicBool) -> Result<Outcome, Buil
     let mut rows = Vec::with_capacity(ticks as usize + 1);
     let mut faults = Faults::default();
     let end = closed_loop(&mut plant, &mut control, stop, |sample, answer, settled| {
-        let xd = config.reference.at(sample.t).xd;
+        // The law computed xd at this tick's t from the same reference: re-use it.
+        let xd = match answer {
+            Some(o) => o.xd,
+            None => config.reference.at(sample.t).xd,
+        };
         let row = Row {
             epoch: 0,
             k: sample.k,

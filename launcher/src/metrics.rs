@@ -68,7 +68,14 @@ pub fn power_share_above(signal: &[f64], sample_rate_hz: f64, cutoff_hz: f64) ->
             Complex::new((v - mean) * w, 0.0)
         })
         .collect();
-    FftPlanner::new().plan_fft_forward(n).process(&mut buffer);
+    // One planner per thread: a run's length repeats (every evaluation of the tuner), and
+    // planning it (Bluestein's algorithm for 18,001 points) costs as much as the transform.
+    // The plan for a length is the same whichever planner makes it.
+    thread_local! {
+        static PLANNER: std::cell::RefCell<FftPlanner<f64>> = std::cell::RefCell::new(FftPlanner::new());
+    }
+    let fft = PLANNER.with(|p| p.borrow_mut().plan_fft_forward(n));
+    fft.process(&mut buffer);
     let (mut above, mut total) = (0.0, 0.0);
     for (m, x) in buffer.iter().enumerate().take(n / 2 + 1).skip(1) {
         // One-sided power: doubled except at the Nyquist bin of an even length.

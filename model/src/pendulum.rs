@@ -238,6 +238,9 @@ pub struct PendulumPlant {
     substeps: u32,
     disturbance: Disturbance,
     sensor: SensorNoise,
+    /// f(x) and g(x) of the current x, as the last sample computed them: the first RK4
+    /// stage of the next advance needs the same values.
+    sampled_f_and_g: Option<(f64, f64)>,
 }
 
 impl PendulumPlant {
@@ -254,6 +257,7 @@ impl PendulumPlant {
                 config: config.sensor_noise,
                 rng: ChaCha8Rng::seed_from_u64(seed).tap_stream(2),
             },
+            sampled_f_and_g: None,
         }
     }
 
@@ -268,6 +272,7 @@ impl PendulumPlant {
         self.disturbance.next_tick();
         let measured = self.sensor.measure(&self.x);
         let (f, g) = self.params.f_and_g(self.x[0], self.x[1]);
+        self.sampled_f_and_g = Some((f, g));
         PlantSample {
             k: self.k,
             t,
@@ -286,11 +291,17 @@ impl PendulumPlant {
         let p = &self.params;
         let d = &self.disturbance;
         let mut x = self.x;
+        // The sample's f and g are those of this x: the first stage re-uses them.
+        let mut first = self.sampled_f_and_g.take();
         for i in 0..self.substeps {
             let t = t0 + f64::from(i) * h;
-            let k1 = p.derivative(&x, u, d.at(t));
-            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, d.at(t + h / 2.0));
-            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, d.at(t + h / 2.0));
+            let k1 = match first.take() {
+                Some((f, g)) => Vector2::new(x[1], f + g * u + d.at(t)),
+                None => p.derivative(&x, u, d.at(t)),
+            };
+            let d_mid = d.at(t + h / 2.0);
+            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, d_mid);
+            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, d_mid);
             let k4 = p.derivative(&(x + k3 * h), u, d.at(t + h));
             x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
         }
@@ -416,6 +427,30 @@ mod tests {
         assert!((coarse.x[0] - fine.x[0]).abs() < 1e-10);
         // It falls away from upright.
         assert!(coarse.x[0] > config.initial_angle_rad);
+    }
+
+    /// The first RK4 stage re-uses the sample's f and g: the same trajectory, bit for bit,
+    /// as one that computes them again (an advance without a sample).
+    #[test]
+    fn reusing_the_sampled_f_and_g_changes_no_bit() {
+        let config = PlantSetup {
+            disturbance: DisturbanceConfig::Sine {
+                amplitude: 0.5,
+                angular_frequency_rad_s: 1.0,
+            },
+            rk4_substeps: 2,
+            ..PlantSetup::default()
+        };
+        let mut sampled = PendulumPlant::new(&config, 1_000_000, 1);
+        let mut unsampled = PendulumPlant::new(&config, 1_000_000, 1);
+        for k in 0..2000 {
+            let u = (k as f64 * 0.01).sin();
+            sampled.sample();
+            sampled.advance(u);
+            unsampled.advance(u);
+            assert_eq!(sampled.x[0].to_bits(), unsampled.x[0].to_bits(), "tick {k}");
+            assert_eq!(sampled.x[1].to_bits(), unsampled.x[1].to_bits(), "tick {k}");
+        }
     }
 
     #[test]
