@@ -2,7 +2,7 @@
 //! scenarios, and the profile TOML and tables it writes.
 //!
 //! # The cost
-//! Every candidate runs once per scenario, in process (the scenarios in parallel), for the
+//! Every candidate runs once per scenario, in process, for the
 //! base configuration's duration (20 s by default), with projection and saturation on.
 //! Per scenario s:
 //!
@@ -36,11 +36,26 @@
 //! until the budget of evaluations is spent. The search is deterministic: the same options and seed give the same evaluations, bit for bit.
 //! The sensor noise of the `noisy` scenario is drawn from the configuration's `run.seed`,
 //! not from the tuner's seed, so every candidate meets the same noise.
+//!
+//! # On every core
+//! The runs of an evaluation (one per scenario) go to [`TuneOptions::threads`] threads (by
+//! default one per run, the system sharing the cores), and the vertices of each first
+//! simplex are evaluated together, as one batch. Each run is deterministic and on its
+//! own, and the evaluations are recorded in the order the sequential search makes them,
+//! so the search is the same for any number of threads.
+//!
+//! # Stopping and checking
+//! [`TuneOptions::stop`] ends the search after the evaluation under way; the result holds
+//! the best so far and says it was interrupted. [`constraint_failures`] checks a result
+//! against the constraints the cost prices, and [`profile_toml`] writes every failure,
+//! and an interruption, into the profile's header; the file it writes always loads (a
+//! table whose keys have no defaults, such as `[plant.model]`, is written whole).
 
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::fmt::Write as _;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use afsmc_common::flags;
 use afsmc_common::fuzzy::{BasisSpec, Membership};
@@ -260,6 +275,9 @@ pub enum TuneError {
     /// The profile could not be written as TOML.
     #[error("cannot write the profile as TOML: {0}")]
     Toml(String),
+    /// Stopped before the first candidate was evaluated: there is nothing to write.
+    #[error("interrupted before the first evaluation finished: no profile to write")]
+    InterruptedBeforeFirst,
 }
 
 /// What one scenario's run of a candidate gave.
@@ -320,6 +338,12 @@ pub struct TuneOptions {
     pub seed: u64,
     /// The first simplex's step, in decades of every parameter (restarts halve it).
     pub step_decades: f64,
+    /// Threads that run the scenarios of the candidates (0: one per run, the system
+    /// shares the cores). The result does not depend on it.
+    pub threads: usize,
+    /// Raised (by SIGINT or SIGTERM): the search stops after the evaluation under way and
+    /// returns the best so far, marked interrupted.
+    pub stop: Arc<AtomicBool>,
 }
 
 /// One evaluation's progress report.
@@ -353,6 +377,11 @@ pub struct TuneResult {
     pub runs: usize,
     /// The base configuration with the best values, projection and saturation on.
     pub config: Config,
+    /// The search was stopped (`TuneOptions::stop`) before its budget was spent: `best`
+    /// is the best so far.
+    pub interrupted: bool,
+    /// The budget the search was given.
+    pub budget: usize,
 }
 
 /// The configuration of a candidate: `base` with `values`, projection and saturation on.
@@ -398,13 +427,9 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
         None
     };
     let power_share = metrics.u_power_share_above_50hz.unwrap_or(f64::NAN);
-    let noise = &config.plant.sensor_noise;
-    let smooth = noise.angle_std_rad == 0.0
-        && noise.rate_std_rad_s == 0.0
-        && !matches!(config.plant.disturbance, DisturbanceConfig::Step { .. });
     let cost = match &diverged {
         None => {
-            let chattering = if !smooth || !power_share.is_finite() {
+            let chattering = if !smooth(config) || !power_share.is_finite() {
                 0.0
             } else {
                 10.0 * (1.0 + power_share / POWER_SHARE_SCALE).log10()
@@ -443,20 +468,72 @@ fn itse_whole_run(config: &Config, rows: &[crate::record::Row]) -> f64 {
 
 /// Runs `config` in every scenario, in parallel, in process, and scores each run.
 pub fn evaluate(config: &Config, scenarios: &[Scenario]) -> Vec<ScenarioScore> {
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = scenarios
-            .iter()
-            .map(|&scenario| scope.spawn(move || evaluate_one(config, scenario)))
-            .collect();
-        handles
-            .into_iter()
-            .zip(scenarios)
-            .map(|(h, &scenario)| {
-                h.join()
-                    .unwrap_or_else(|_| failed(scenario, "the run panicked".into()))
-            })
-            .collect()
-    })
+    evaluate_batch(std::slice::from_ref(config), scenarios, 0)
+        .pop()
+        .unwrap_or_default()
+}
+
+/// Runs every candidate of `configs` in every scenario, in process, on `threads` threads
+/// (0: one per run), and scores each run: one list of scores per candidate, in the order
+/// of `scenarios`. Each run is independent and deterministic, so the scores do not
+/// depend on the number of threads nor on which thread ran what.
+pub fn evaluate_batch(
+    configs: &[Config],
+    scenarios: &[Scenario],
+    threads: usize,
+) -> Vec<Vec<ScenarioScore>> {
+    let jobs = configs.len() * scenarios.len();
+    let job = |j: usize| {
+        let scenario = scenarios[j % scenarios.len()];
+        (scenario, &configs[j / scenarios.len()])
+    };
+    let workers = if threads == 0 {
+        jobs
+    } else {
+        threads.min(jobs)
+    };
+    let slots: Vec<Mutex<Option<ScenarioScore>>> = (0..jobs).map(|_| Mutex::new(None)).collect();
+    if workers <= 1 {
+        for (j, slot) in slots.iter().enumerate() {
+            let (scenario, config) = job(j);
+            store(slot, evaluate_caught(config, scenario));
+        }
+    } else {
+        let next = AtomicUsize::new(0);
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                scope.spawn(|| loop {
+                    let j = next.fetch_add(1, Ordering::Relaxed);
+                    if j >= jobs {
+                        break;
+                    }
+                    let (scenario, config) = job(j);
+                    store(&slots[j], evaluate_caught(config, scenario));
+                });
+            }
+        });
+    }
+    let mut scores = slots.into_iter().enumerate().map(|(j, slot)| {
+        let score = slot.into_inner().ok().flatten();
+        score.unwrap_or_else(|| failed(job(j).0, "the run panicked".into()))
+    });
+    (0..configs.len())
+        .map(|_| scores.by_ref().take(scenarios.len()).collect())
+        .collect()
+}
+
+/// One run, a panic in it scored as a failed run (the search goes on).
+fn evaluate_caught(config: &Config, scenario: Scenario) -> ScenarioScore {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        evaluate_one(config, scenario)
+    }))
+    .unwrap_or_else(|_| failed(scenario, "the run panicked".into()))
+}
+
+fn store(slot: &Mutex<Option<ScenarioScore>>, score: ScenarioScore) {
+    if let Ok(mut s) = slot.lock() {
+        *s = Some(score);
+    }
 }
 
 fn failed(scenario: Scenario, why: String) -> ScenarioScore {
@@ -512,18 +589,68 @@ impl Search<'_> {
             .collect()
     }
 
+    fn key(values: &[f64]) -> Vec<u64> {
+        values.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// No more evaluations: the budget is spent or the search was stopped.
+    fn closed(&self) -> bool {
+        self.evaluations.len() >= self.options.budget || self.options.stop.load(Ordering::Relaxed)
+    }
+
+    /// Evaluates, in parallel, the points among `xs` that [`Search::ln_cost`] would
+    /// evaluate if called on each in order (not cached, not repeated, within the budget),
+    /// and records them in that order, as it would. The calls that follow then find
+    /// every one in the cache: the search is the same, evaluation for evaluation.
+    fn prefetch(&mut self, xs: &[Vec<f64>]) {
+        let mut batch: Vec<Vec<f64>> = Vec::new();
+        for x in xs {
+            let values = self.values(x);
+            if self.evaluations.len() + batch.len() >= self.options.budget {
+                break;
+            }
+            if self.cache.contains_key(&Self::key(&values)) || batch.contains(&values) {
+                continue;
+            }
+            batch.push(values);
+        }
+        if batch.len() < 2 || self.options.stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let configs: Vec<Config> = batch
+            .iter()
+            .map(|v| candidate(&self.options.base, &self.options.parameters, v))
+            .collect();
+        let scores = evaluate_batch(&configs, &self.options.scenarios, self.options.threads);
+        for (values, scores) in batch.into_iter().zip(scores) {
+            self.record(values, scores);
+        }
+    }
+
     fn ln_cost(&mut self, x: &[f64]) -> f64 {
         let values = self.values(x);
-        let key: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
-        if let Some(c) = self.cache.get(&key) {
+        if let Some(c) = self.cache.get(&Self::key(&values)) {
             return *c;
         }
-        if self.evaluations.len() >= self.options.budget {
+        if self.closed() {
             // Spent: Nelder–Mead's last shrink sees the rest as infinitely bad.
             return f64::INFINITY;
         }
         let config = candidate(&self.options.base, &self.options.parameters, &values);
-        let scores = evaluate(&config, &self.options.scenarios);
+        let scores = evaluate_batch(
+            std::slice::from_ref(&config),
+            &self.options.scenarios,
+            self.options.threads,
+        )
+        .pop()
+        .unwrap_or_default();
+        self.record(values, scores)
+    }
+
+    /// Adds an evaluation (in the cache, the list, the best, the progress) and returns
+    /// its ln J.
+    fn record(&mut self, values: Vec<f64>, scores: Vec<ScenarioScore>) -> f64 {
+        let key = Self::key(&values);
         let cost: f64 = scores.iter().map(|s| s.cost).sum();
         let ln = if cost.is_nan() { f64::MAX } else { cost.ln() };
         self.cache.insert(key, ln);
@@ -575,6 +702,8 @@ type NmState = IterState<Vec<f64>, (), (), (), (), f64>;
 /// Nelder–Mead that also stops when its share of the budget is spent.
 struct WithinBudget<'s, 'a> {
     inner: NelderMead<Vec<f64>, f64>,
+    /// The first simplex, evaluated in parallel before Nelder–Mead asks for it.
+    vertices: Vec<Vec<f64>>,
     search: &'s RefCell<Search<'a>>,
     /// Stop once this many evaluations (of the whole search) are done.
     limit: usize,
@@ -590,6 +719,7 @@ impl<'s, 'a> Solver<Objective<'s, 'a>, NmState> for WithinBudget<'s, 'a> {
         problem: &mut Problem<Objective<'s, 'a>>,
         state: NmState,
     ) -> Result<(NmState, Option<KV>), ArgminError> {
+        self.search.borrow_mut().prefetch(&self.vertices);
         self.inner.init(problem, state)
     }
 
@@ -602,11 +732,13 @@ impl<'s, 'a> Solver<Objective<'s, 'a>, NmState> for WithinBudget<'s, 'a> {
     }
 
     fn terminate(&mut self, state: &NmState) -> TerminationStatus {
-        if self.search.borrow().evaluations.len() >= self.limit {
+        let search = self.search.borrow();
+        if search.evaluations.len() >= self.limit || search.options.stop.load(Ordering::Relaxed) {
             return TerminationStatus::Terminated(TerminationReason::SolverExit(
                 "this run's share of the budget is spent".into(),
             ));
         }
+        drop(search);
         <NelderMead<Vec<f64>, f64> as Solver<Objective<'s, 'a>, NmState>>::terminate(
             &mut self.inner,
             state,
@@ -694,10 +826,12 @@ pub fn tune(
     let mut runs = 0;
     let mut nelder_mead = |center: &[f64], step: f64, limit: usize| -> Result<(), TuneError> {
         search.borrow_mut().run = runs;
+        let vertices = simplex(center, step, &mut rng);
         let solver = WithinBudget {
-            inner: NelderMead::new(simplex(center, step, &mut rng))
+            inner: NelderMead::new(vertices.clone())
                 .with_sd_tolerance(SD_TOLERANCE)
                 .map_err(|e| TuneError::Optimiser(e.to_string()))?,
+            vertices,
             search: &search,
             limit,
         };
@@ -718,9 +852,13 @@ pub fn tune(
     };
 
     // Explore: runs from the base point, each with its own simplex and share.
+    let stopped = || options.stop.load(Ordering::Relaxed);
     let starts = (options.budget / (12 * (n + 1))).clamp(1, MAX_STARTS);
     let share = options.budget / (2 * starts);
     for _ in 0..starts {
+        if stopped() {
+            break;
+        }
         let limit = if starts == 1 {
             options.budget
         } else {
@@ -735,14 +873,20 @@ pub fn tune(
     // Refine: restarts around the best point, halving the step.
     search.borrow_mut().exploring = false;
     let mut step = options.step_decades;
-    while spent() + n < options.budget {
+    while spent() + n < options.budget && !stopped() {
         step = (step * 0.5).max(MIN_STEP_DECADES);
         nelder_mead(&best_point(), step, options.budget)?;
     }
     let s = search.into_inner();
+    if s.evaluations.is_empty() {
+        return Err(TuneError::InterruptedBeforeFirst);
+    }
+    let interrupted = stopped() && s.evaluations.len() < options.budget;
     let best = s.evaluations[s.best].clone();
     let before = s.evaluations[0].clone();
     Ok(TuneResult {
+        interrupted,
+        budget: options.budget,
         parameters: options.parameters.clone(),
         scenarios: options.scenarios.clone(),
         config: candidate(&options.base, &options.parameters, &best.values),
@@ -751,6 +895,74 @@ pub fn tune(
         evaluations: s.evaluations,
         runs,
     })
+}
+
+/// The most u may vary, per second, in any scenario (the cost's V0, the noisy target).
+pub const MAX_TOTAL_VARIATION_PER_S: f64 = TOTAL_VARIATION_SCALE;
+/// The largest share of u's power above 50 Hz where the ideal u is smooth (ten times the
+/// cost's P0: the `tuned` profile's limit).
+pub const MAX_POWER_SHARE_ABOVE_50HZ: f64 = 10.0 * POWER_SHARE_SCALE;
+
+/// The constraints the cost prices, checked on one evaluation in the configuration it
+/// ran with: each failure in plain words, none if the candidate meets them all.
+///
+/// In every scenario: no divergence; u varies by less than
+/// [`MAX_TOTAL_VARIATION_PER_S`]; u is never saturated after [`SATURATION_FREE_S`]; the raw ĝ
+/// stays at or above g-min (a raw ĝ at or below 0 turns the control's sign around; one
+/// between 0 and g-min is only held up by the projection). Where the ideal u is smooth
+/// (no sensor noise, no step in d): u's power share above 50 Hz is below
+/// [`MAX_POWER_SHARE_ABOVE_50HZ`].
+pub fn constraint_failures(config: &Config, evaluation: &Evaluation) -> Vec<String> {
+    let mut failures = Vec::new();
+    let g_min = config.controller.afsmc.g_min;
+    for sc in &evaluation.scores {
+        let name = sc.scenario.name();
+        if let Some(why) = &sc.diverged {
+            failures.push(format!("{name}: the run diverged ({why})"));
+            continue;
+        }
+        if !(sc.u_total_variation_per_s < MAX_TOTAL_VARIATION_PER_S) {
+            failures.push(format!(
+                "{name}: u chatters: it varies by {:.1}/s, the limit is {MAX_TOTAL_VARIATION_PER_S}/s",
+                sc.u_total_variation_per_s
+            ));
+        }
+        let mut scenario = config.clone();
+        scenario.apply_scenario(sc.scenario);
+        if smooth(&scenario) && !(sc.u_power_share_above_50hz < MAX_POWER_SHARE_ABOVE_50HZ) {
+            failures.push(format!(
+                "{name}: u chatters: {:.3e} of its power lies above 50 Hz, the limit is {MAX_POWER_SHARE_ABOVE_50HZ:e}",
+                sc.u_power_share_above_50hz
+            ));
+        }
+        if sc.saturated_ticks_after_0_5s > 0 {
+            failures.push(format!(
+                "{name}: u was saturated at {} ticks after {SATURATION_FREE_S} s (allowed: none)",
+                sc.saturated_ticks_after_0_5s
+            ));
+        }
+        if sc.min_g_hat <= 0.0 {
+            failures.push(format!(
+                "{name}: the raw ĝ went down to {:.3e}: at or below 0 it turns the control's sign around",
+                sc.min_g_hat
+            ));
+        } else if !(sc.min_g_hat >= g_min) {
+            failures.push(format!(
+                "{name}: the raw ĝ went down to {:.3e}, below g-min = {g_min}: only the projection held it up",
+                sc.min_g_hat
+            ));
+        }
+    }
+    failures
+}
+
+/// The ideal u is smooth: no sensor noise and no step in d (where the cost prices the
+/// power above 50 Hz).
+fn smooth(config: &Config) -> bool {
+    let noise = &config.plant.sensor_noise;
+    noise.angle_std_rad == 0.0
+        && noise.rate_std_rad_s == 0.0
+        && !matches!(config.plant.disturbance, DisturbanceConfig::Step { .. })
 }
 
 /// The keys of `config` that differ from `reference` (recursively, tables key by key).
@@ -795,6 +1007,80 @@ fn add_keys(out: &mut toml::Table, extra: &toml::Table, config: &toml::Table) {
     }
 }
 
+/// The tables below `table`, as key paths, parents before their children.
+fn table_paths(table: &toml::Table, prefix: &[String], out: &mut Vec<Vec<String>>) {
+    for (key, value) in table {
+        if let toml::Value::Table(t) = value {
+            let mut path = prefix.to_vec();
+            path.push(key.clone());
+            out.push(path.clone());
+            table_paths(t, &path, out);
+        }
+    }
+}
+
+fn table_at<'t>(table: &'t toml::Table, path: &[String]) -> Option<&'t toml::Table> {
+    path.iter().try_fold(table, |t, key| t.get(key)?.as_table())
+}
+
+fn table_at_mut<'t>(table: &'t mut toml::Table, path: &[String]) -> Option<&'t mut toml::Table> {
+    path.iter()
+        .try_fold(table, |t, key| t.get_mut(key)?.as_table_mut())
+}
+
+/// Whether a file of only the table at `path` of `keys` loads.
+fn loads_alone(keys: &toml::Table, path: &[String]) -> bool {
+    let Some(own) = table_at(keys, path) else {
+        return true;
+    };
+    let leaves: toml::Table = own
+        .iter()
+        .filter(|(_, v)| !v.is_table())
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    let mut alone = toml::Value::Table(leaves);
+    for key in path.iter().rev() {
+        let mut parent = toml::Table::new();
+        parent.insert(key.clone(), alone);
+        alone = toml::Value::Table(parent);
+    }
+    let Ok(text) = toml::to_string(&alone) else {
+        return false;
+    };
+    loads(&text).is_ok()
+}
+
+/// The file as `afsmc run --config` reads it.
+fn loads(text: &str) -> Result<Config, afsmc_config::ConfigError> {
+    Config::layered(
+        None,
+        Some(&afsmc_config::ConfigFile {
+            origin: "the written profile".into(),
+            text: text.to_string(),
+        }),
+    )
+}
+
+/// Completes, from `config`, every table of `keys` that a file cannot name in part (a
+/// table whose keys have no defaults, such as `[plant.model]`): the file then loads.
+fn complete_tables(keys: &mut toml::Table, config: &toml::Table) {
+    let mut paths = Vec::new();
+    table_paths(keys, &[], &mut paths);
+    for path in paths {
+        if loads_alone(keys, &path) {
+            continue;
+        }
+        let (Some(full), Some(own)) = (table_at(config, &path), table_at_mut(keys, &path)) else {
+            continue;
+        };
+        for (key, value) in full {
+            if !value.is_table() {
+                own.entry(key.clone()).or_insert_with(|| value.clone());
+            }
+        }
+    }
+}
+
 fn to_table(config: &Config) -> Result<toml::Table, TuneError> {
     toml::Table::try_from(config).map_err(|e| TuneError::Toml(e.to_string()))
 }
@@ -821,6 +1107,7 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
         add_keys(&mut keys, &builtin_diff, &tuned);
     }
     keys.remove("profile");
+    complete_tables(&mut keys, &tuned);
     let body = toml::to_string(&keys).map_err(|e| TuneError::Toml(e.to_string()))?;
 
     let mut s = String::new();
@@ -837,6 +1124,21 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
     let _ = writeln!(s, "# liu.toml; this file names only what differs from it.");
     let _ = writeln!(s, "#");
     let _ = writeln!(s, "# Found by: {command}");
+    if result.interrupted {
+        let _ = writeln!(
+            s,
+            "# INTERRUPTED by a signal after {} of {} evaluations: the best profile so far, not the search's result.",
+            result.evaluations.len(),
+            result.budget
+        );
+    }
+    let failures = constraint_failures(&result.config, &result.best);
+    if !failures.is_empty() {
+        let _ = writeln!(s, "# FAILS the tuner's constraints:");
+        for f in &failures {
+            let _ = writeln!(s, "#   {f}");
+        }
+    }
     let names: Vec<_> = result.parameters.iter().map(|p| p.name()).collect();
     let _ = writeln!(
         s,
@@ -886,6 +1188,11 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
     let _ = writeln!(s, "profile = \"tuned\"");
     let _ = writeln!(s);
     s.push_str(&body);
+    if let Err(e) = loads(&s) {
+        return Err(TuneError::Toml(format!(
+            "the profile would not load back with `afsmc run --config`: {e}"
+        )));
+    }
     Ok(s)
 }
 

@@ -5,7 +5,8 @@
 // Test helpers unwrap too: a failure there is the test's failure.
 #![allow(clippy::unwrap_used)]
 
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use afsmc_common::flags;
 use afsmc_config::{Config, ConfigFile, Scenario};
@@ -32,7 +33,156 @@ fn small_search(seed: u64) -> TuneOptions {
         budget: 6,
         seed,
         step_decades: tune::DEFAULT_STEP_DECADES,
+        threads: 0,
+        stop: Arc::new(AtomicBool::new(false)),
     }
+}
+
+/// The file as `afsmc run --config` loads it: layered on its own `profile`, validated.
+fn load_back(text: &str) -> Config {
+    let config = Config::layered(
+        None,
+        Some(&ConfigFile {
+            origin: "tuned.toml".into(),
+            text: text.to_string(),
+        }),
+    )
+    .unwrap();
+    config.validate().unwrap();
+    config
+}
+
+#[test]
+fn any_number_of_threads_gives_the_same_profile() {
+    let mut options = small_search(3);
+    options.budget = 9;
+    let text = |threads: usize| {
+        let mut o = options.clone();
+        o.threads = threads;
+        let result = tune::tune(&o, &mut |_| {}).unwrap();
+        (
+            format!("{:?}", result.evaluations),
+            tune::profile_toml(&result, "afsmc tune --test").unwrap(),
+        )
+    };
+    let one = text(1);
+    assert_eq!(one, text(3), "3 threads");
+    assert_eq!(one, text(0), "one thread per run");
+    assert!(one.1.contains("profile = \"tuned\""), "{}", one.1);
+}
+
+#[test]
+fn a_stopped_search_returns_the_best_so_far_marked_interrupted() {
+    let mut options = small_search(5);
+    options.budget = 40;
+    let stop = Arc::clone(&options.stop);
+    let mut seen = 0;
+    let result = tune::tune(&options, &mut |p| {
+        seen = p.evaluation;
+        if p.evaluation == 4 {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert!(result.interrupted);
+    // The evaluations under way when the stop came (a first simplex runs as one batch)
+    // finish; no new one starts.
+    assert_eq!(result.evaluations.len(), seen);
+    assert!((4..=6).contains(&seen), "{seen}");
+    let best = result
+        .evaluations
+        .iter()
+        .min_by(|a, b| a.cost.total_cmp(&b.cost))
+        .unwrap();
+    assert_eq!(result.best.values, best.values);
+    let text = tune::profile_toml(&result, "afsmc tune --test").unwrap();
+    assert!(
+        text.contains(&format!(
+            "# INTERRUPTED by a signal after {seen} of 40 evaluations"
+        )),
+        "{text}"
+    );
+    let mut expected = result.config.clone();
+    expected.profile = "tuned".into();
+    assert_eq!(load_back(&text), expected);
+
+    // Stopped before anything ran: nothing to write, and it says so.
+    options.stop.store(true, Ordering::Relaxed);
+    assert!(matches!(
+        tune::tune(&options, &mut |_| {}),
+        Err(tune::TuneError::InterruptedBeforeFirst)
+    ));
+}
+
+/// A base whose plant differs from liu's in three of `[plant.model]`'s four keys: the
+/// profile must still load (a file may not name that table in part).
+#[test]
+fn a_profile_of_a_changed_plant_loads_back() {
+    let mut options = small_search(2);
+    options.base.plant.model.pole_mass_kg = 0.12;
+    options.base.plant.model.cart_mass_kg = 1.1;
+    options.base.plant.model.half_length_m = 0.45;
+    options.budget = 4;
+    let result = tune::tune(&options, &mut |_| {}).unwrap();
+    let text = tune::profile_toml(&result, "afsmc tune --test").unwrap();
+    assert!(text.contains("[plant.model]"), "{text}");
+    assert!(text.contains("gravity-m-s2 = 9.8"), "{text}");
+    let mut expected = result.config.clone();
+    expected.profile = "tuned".into();
+    assert_eq!(load_back(&text), expected);
+}
+
+#[test]
+fn the_constraints_name_what_a_chattering_result_breaks() {
+    let config = Config::layered(Some("tuned"), None).unwrap();
+    let good = tune::evaluate(&config, &Scenario::ALL);
+    let good = tune::Evaluation {
+        values: vec![],
+        cost: good.iter().map(|s| s.cost).sum(),
+        scores: good,
+    };
+    assert_eq!(
+        tune::constraint_failures(&config, &good),
+        Vec::<String>::new()
+    );
+    // The figures of issue 17's `--budget 40` profile.
+    let mut bad = good.clone();
+    let nominal = &mut bad.scores[0];
+    assert_eq!(nominal.scenario, Scenario::Nominal);
+    nominal.u_total_variation_per_s = 127.0;
+    nominal.u_power_share_above_50hz = 0.27;
+    nominal.min_g_hat = -1.43;
+    nominal.saturated_ticks_after_0_5s = 3;
+    let noisy = bad
+        .scores
+        .iter_mut()
+        .find(|s| s.scenario == Scenario::Noisy)
+        .unwrap();
+    // The power share is not a constraint where the sensor noise makes u rough.
+    noisy.u_power_share_above_50hz = 0.5;
+    noisy.min_g_hat = 0.01;
+    let failures = tune::constraint_failures(&config, &bad);
+    assert_eq!(failures.len(), 5, "{failures:#?}");
+    assert!(
+        failures[0].starts_with("nominal: u chatters: it varies by 127.0/s"),
+        "{failures:#?}"
+    );
+    assert!(
+        failures[1].contains("2.700e-1 of its power lies above 50 Hz"),
+        "{failures:#?}"
+    );
+    assert!(
+        failures[2].contains("saturated at 3 ticks after 0.5 s"),
+        "{failures:#?}"
+    );
+    assert!(
+        failures[3].contains("-1.430e0: at or below 0 it turns the control's sign around"),
+        "{failures:#?}"
+    );
+    assert!(
+        failures[4].starts_with("noisy: the raw ĝ went down to 1.000e-2, below g-min = 0.05"),
+        "{failures:#?}"
+    );
 }
 
 #[test]
@@ -74,17 +224,9 @@ fn the_written_profile_reads_back_as_the_best_candidate() {
     for scenario in ["nominal", "noisy"] {
         assert!(text.contains(&format!("# {scenario} ")), "{text}");
     }
-    let back = Config::layered(
-        None,
-        Some(&ConfigFile {
-            origin: "tuned.toml".into(),
-            text,
-        }),
-    )
-    .unwrap();
     let mut expected = result.config.clone();
     expected.profile = "tuned".into();
-    assert_eq!(back, expected);
+    assert_eq!(load_back(&text), expected);
 }
 
 #[test]
@@ -211,4 +353,62 @@ fn the_robustness_check_catches_a_fall_and_an_unprojected_g_hat() {
         bad.iter().any(|b| b.contains("without the projection")),
         "{bad:?}"
     );
+}
+
+/// The command as a user runs it: Ctrl-C during `afsmc tune` writes the best profile so
+/// far, marked interrupted, exits 130, and the file runs with `afsmc run --config`, for a
+/// base whose plant differs from liu's in three of `[plant.model]`'s four keys.
+#[test]
+fn sigint_during_afsmc_tune_writes_the_best_so_far_and_it_runs() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = std::env::temp_dir().join(format!("afsmc-tune-sigint-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = dir.join("plant.toml");
+    std::fs::write(
+        &base,
+        "profile = \"paper\"\n[run]\nduration-s = 2.0\n[plant.model]\ngravity-m-s2 = 9.8\npole-mass-kg = 0.12\ncart-mass-kg = 1.1\nhalf-length-m = 0.45\n",
+    )
+    .unwrap();
+    let out = dir.join("tuned.toml");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_afsmc"))
+        .args(["tune", "--budget", "400", "--scenarios", "nominal,noisy", "--config"])
+        .arg(&base)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    // The first progress line: at least one evaluation is done.
+    while stderr.read_line(&mut line).unwrap() > 0 && !line.starts_with("tune:") {
+        line.clear();
+    }
+    assert!(line.starts_with("tune:"), "no progress line");
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{rest}");
+    assert!(rest.contains("interrupted after"), "{rest}");
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.contains("# INTERRUPTED by a signal after "), "{text}");
+    assert!(text.contains("pole-mass-kg = 0.12"), "{text}");
+    let run = Command::new(env!("CARGO_BIN_EXE_afsmc"))
+        .args(["run", "--mode", "inprocess", "--duration", "0.2", "--config"])
+        .arg(&out)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "afsmc run --config refused the written profile: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

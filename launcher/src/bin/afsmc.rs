@@ -161,7 +161,15 @@ struct RunArgs {
                   sensor noise nor a step disturbance) + the saturated ticks after 0.5 s; a run that diverged costs \
                   1e8·(2 − completed fraction) instead. Writes the best as a profile TOML (only the keys that differ \
                   from liu) and prints a before/after table and the trade-off between \
-                  nominal ITSE and noisy total variation."
+                  nominal ITSE and noisy total variation. The best profile is checked against \
+                  the constraints the cost prices (in every scenario u varies by less than 60/s, \
+                  is never saturated after 0.5 s and the raw ĝ stays at or above g-min; where \
+                  the ideal u is smooth, less than 1e-6 of u's power lies above 50 Hz): when it \
+                  fails one, the file's header and the end of the output say which, and the exit \
+                  code is 1 unless --allow-failing. Ctrl-C (SIGINT) or SIGTERM stops the search \
+                  after the evaluation under way and writes the best profile so far, marked \
+                  INTERRUPTED in its header (exit code 130 or 143). Every file written loads \
+                  with `afsmc run --config`."
 )]
 struct TuneArgs {
     /// TOML file whose keys override the profile: the starting point, the plant and the
@@ -192,6 +200,14 @@ struct TuneArgs {
     /// Where to write the profile TOML.
     #[arg(long, value_name = "FILE", default_value = "tuned.toml")]
     out: PathBuf,
+    /// Threads running the candidates' scenarios. Default: one per run, the cores shared
+    /// by the system. The result is the same for any number.
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Exit 0 even when the best profile found fails the tuner's constraints (chattering,
+    /// saturation after 0.5 s, a raw ĝ below g-min); the file says which it fails.
+    #[arg(long)]
+    allow_failing: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -556,6 +572,12 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
 fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
     let base = load_config(args.config.as_deref(), args.profile.as_deref())?;
     base.validate().map_err(usage)?;
+    if args.threads == Some(0) {
+        return Err(usage(
+            "--threads 0: give at least 1 thread (or leave it out: one per run)",
+        ));
+    }
+    let signals = Signals::install()?;
     let options = tune::TuneOptions {
         base,
         scenarios: args.scenarios.clone(),
@@ -563,6 +585,8 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
         budget: args.budget,
         seed: args.seed,
         step_decades: args.step,
+        threads: args.threads.unwrap_or(0),
+        stop: Arc::clone(&signals.stop),
     };
     let started = std::time::Instant::now();
     let mut progress = |p: &tune::Progress| {
@@ -587,10 +611,17 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
             );
         }
     };
-    let result = tune::tune(&options, &mut progress).map_err(|e| match e {
-        tune::TuneError::Optimiser(_) | tune::TuneError::Toml(_) => anyhow::Error::from(e),
-        other => usage(other),
-    })?;
+    let result = match tune::tune(&options, &mut progress) {
+        Ok(result) => result,
+        Err(tune::TuneError::InterruptedBeforeFirst) => {
+            eprintln!("afsmc tune: {}", tune::TuneError::InterruptedBeforeFirst);
+            return Ok(signals.exit_code());
+        }
+        Err(e @ (tune::TuneError::Optimiser(_) | tune::TuneError::Toml(_))) => {
+            return Err(anyhow::Error::from(e))
+        }
+        Err(other) => return Err(usage(other)),
+    };
     let command: Vec<String> = std::iter::once("afsmc".to_string())
         .chain(std::env::args().skip(1).map(|a| {
             if a.chars()
@@ -614,7 +645,41 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
         started.elapsed().as_secs_f64(),
         args.out.display()
     );
-    Ok(ExitCode::SUCCESS)
+    let failures = tune::constraint_failures(&result.config, &result.best);
+    if result.interrupted {
+        eprintln!(
+            "afsmc tune: interrupted after {} of {} evaluations: {} holds the best profile so far, marked INTERRUPTED in its header",
+            result.evaluations.len(),
+            result.budget,
+            args.out.display()
+        );
+    }
+    if !failures.is_empty() {
+        eprintln!(
+            "afsmc tune: the best profile found FAILS the tuner's constraints (listed in {}'s header too):",
+            args.out.display()
+        );
+        for f in &failures {
+            eprintln!("  {f}");
+        }
+        if !result.interrupted {
+            eprintln!(
+                "  A larger --budget, another --seed or a smaller --step may find one that meets them{}.",
+                if args.allow_failing {
+                    ""
+                } else {
+                    "; --allow-failing accepts this one (exit 0)"
+                }
+            );
+        }
+    }
+    Ok(if result.interrupted {
+        signals.exit_code()
+    } else if !failures.is_empty() && !args.allow_failing {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// `afsmc compare`: the overlay figure to `--out`, the table to stdout.
