@@ -22,6 +22,7 @@ use afsmc_config::PlantKind;
 use iceoryx2::prelude::PortFactory as _;
 
 use crate::record::{event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing};
+use crate::stream::{RunSink, SinkMessage, SinkThread};
 use crate::timing::{run_probe, LoopTiming, Probe};
 
 /// Why a two-process run could not be carried out.
@@ -69,29 +70,69 @@ pub enum LaunchError {
 }
 
 /// How the launcher runs the two processes.
-#[derive(Clone, Copy, Debug)]
+#[derive(Debug, Default)]
 pub struct LaunchOptions {
-    /// Keep every row for telemetry.csv and the tracking metrics (off for long soaks,
-    /// where only the histograms are kept).
-    pub keep_rows: bool,
     /// Busy threads the launcher runs as load while the loop runs.
     pub load_threads: usize,
+    /// Where the joined rows go as the run goes (telemetry.csv, recording.mcap, the
+    /// metrics); none for a soak, which keeps only its histograms.
+    pub sink: Option<RunSink>,
 }
 
-impl Default for LaunchOptions {
-    fn default() -> Self {
-        Self {
-            keep_rows: true,
-            load_threads: 0,
+/// A plant row waits at most this many rows for its controller row before it is written
+/// without one (2 s at 1 kHz: a controller that late has missed the deadline anyway).
+const MAX_PENDING_ROWS: usize = 2000;
+
+/// The join of the two telemetry streams by (epoch, seq) as they are drained: a plant
+/// row goes out once the controller's row of the same tick has come, or once the
+/// controller has answered a later tick (it answers in order, so this one never will),
+/// or after [`MAX_PENDING_ROWS`]. Plant epochs are numbered 0, 1, … as they appear.
+#[derive(Default)]
+struct Joiner {
+    pending: std::collections::VecDeque<PlantTelemetry>,
+    controller: HashMap<(u64, u64), ControllerTelemetry>,
+    /// The newest controller seq of each plant epoch.
+    newest: HashMap<u64, u64>,
+    /// The last plant seq written of each epoch.
+    released: HashMap<u64, u64>,
+    epochs: Vec<u64>,
+}
+
+impl Joiner {
+    fn add_controller(&mut self, c: &ControllerTelemetry) {
+        self.controller.insert((c.epoch, c.seq), *c);
+        let newest = self.newest.entry(c.epoch).or_insert(c.seq);
+        *newest = (*newest).max(c.seq);
+    }
+
+    /// Moves the rows that can be joined into `out`; with `all`, every pending row.
+    fn release(&mut self, config: &Config, all: bool, out: &mut Vec<Row>) {
+        while let Some(p) = self.pending.front().copied() {
+            let key = (p.epoch, p.seq);
+            let ready = all
+                || self.pending.len() > MAX_PENDING_ROWS
+                || self.controller.contains_key(&key)
+                || self.newest.get(&p.epoch).is_some_and(|&s| s > p.seq);
+            if !ready {
+                break;
+            }
+            self.pending.pop_front();
+            let c = self.controller.remove(&key);
+            self.released.insert(p.epoch, p.seq);
+            out.push(joined_row(config, &mut self.epochs, &p, c.as_ref()));
+        }
+        if self.controller.len() > 4 * MAX_PENDING_ROWS {
+            // Controller rows whose plant row is already written (or lost) can go.
+            let released = &self.released;
+            self.controller
+                .retain(|(e, s), _| released.get(e).is_none_or(|r| s > r));
         }
     }
 }
 
-/// Telemetry as it is drained: rows (if kept), histograms, status messages.
+/// Telemetry as it is drained: rows (if joined), histograms, status messages.
 struct Collected {
-    keep_rows: bool,
-    plant_rows: Vec<PlantTelemetry>,
-    controller_rows: Vec<ControllerTelemetry>,
+    join: Option<Joiner>,
     board: StatusBoard,
     timing: LoopTiming,
     last: Option<(u64, u64)>,
@@ -116,8 +157,8 @@ impl Collected {
             self.fallen_at = Some(p.seq);
         }
         self.timing.add_plant(p);
-        if self.keep_rows {
-            self.plant_rows.push(*p);
+        if let Some(join) = self.join.as_mut() {
+            join.pending.push_back(*p);
         } else {
             // No rows kept (a soak): count and name the events as they come.
             self.faults
@@ -128,8 +169,8 @@ impl Collected {
 
     fn add_controller(&mut self, c: &ControllerTelemetry) {
         self.timing.add_controller(c);
-        if self.keep_rows {
-            self.controller_rows.push(*c);
+        if let Some(join) = self.join.as_mut() {
+            join.add_controller(c);
         } else {
             self.faults
                 .count_flags(c.seq, c.flags, c.x1_rad, c.x2_rad_s);
@@ -138,9 +179,9 @@ impl Collected {
 }
 
 /// What a two-process run produced.
-#[derive(Debug)]
 pub struct LaunchOutcome {
-    pub rows: Vec<Row>,
+    /// The run's sink, every row written to it (when one was given).
+    pub sink: Option<RunSink>,
     pub timing: Timing,
     /// The loop's histograms, for the soak report.
     pub loop_timing: LoopTiming,
@@ -151,6 +192,22 @@ pub struct LaunchOutcome {
     pub interrupted: bool,
     /// A child ended in a way that fails the run, said in words.
     pub failure: Option<String>,
+    /// The run stopped because its files could not be written (a full disk).
+    pub recording_failed: bool,
+}
+
+impl std::fmt::Debug for LaunchOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LaunchOutcome")
+            .field("sink", &self.sink)
+            .field("timing", &self.timing)
+            .field("faults", &self.faults)
+            .field("fallen_at", &self.fallen_at)
+            .field("interrupted", &self.interrupted)
+            .field("failure", &self.failure)
+            .field("recording_failed", &self.recording_failed)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Where the daemons' executables are: next to the running program.
@@ -557,7 +614,7 @@ pub fn run_two_process(
     out: &Path,
     instance: &str,
     log_level: Option<&str>,
-    options: &LaunchOptions,
+    options: LaunchOptions,
     stop: &AtomicBool,
 ) -> Result<LaunchOutcome, LaunchError> {
     let controller_bin = Program::Daemon(binary_path("afsmc-controller")?);
@@ -624,15 +681,17 @@ pub fn run_two_process(
 
     let ticks = tick_count(config.run.duration_s, config.timing.period_ns);
     let realtime = config.run.mode == afsmc_config::Mode::Realtime;
-    let capacity = if options.keep_rows {
-        ticks as usize + 1
-    } else {
-        0
+    let writer = match options.sink {
+        Some(sink) => Some(
+            SinkThread::start(sink).map_err(|source| LaunchError::Spawn {
+                name: "the telemetry writer thread",
+                source,
+            })?,
+        ),
+        None => None,
     };
     let mut collected = Collected {
-        keep_rows: options.keep_rows,
-        plant_rows: Vec::with_capacity(capacity),
-        controller_rows: Vec::with_capacity(capacity),
+        join: writer.as_ref().map(|_| Joiner::default()),
         board: StatusBoard::default(),
         timing: LoopTiming::new(realtime, config.timing.period_ns),
         last: None,
@@ -640,11 +699,28 @@ pub fn run_two_process(
         fallen_at: None,
         faults: Faults::default(),
     };
-    let drain = |c: &mut Collected| {
-        while let Ok(Some(s)) = plant_rx.receive() {
+    // At most DRAIN_ROWS of each stream per pass (the rows between passes wait in the
+    // services' buffers, not in the launcher); true if a stream had more.
+    let drain = |c: &mut Collected| -> bool {
+        let mut more = false;
+        for n in 0.. {
+            if n == DRAIN_ROWS {
+                more = true;
+                break;
+            }
+            let Ok(Some(s)) = plant_rx.receive() else {
+                break;
+            };
             c.add_plant(&s);
         }
-        while let Ok(Some(s)) = controller_rx.receive() {
+        for n in 0.. {
+            if n == DRAIN_ROWS {
+                more = true;
+                break;
+            }
+            let Ok(Some(s)) = controller_rx.receive() else {
+                break;
+            };
             c.add_controller(&s);
         }
         while let Ok(Some(s)) = controller_status_rx.receive() {
@@ -653,6 +729,7 @@ pub fn run_two_process(
         while let Ok(Some(s)) = plant_status_rx.receive() {
             c.board.plant.insert(s.pid, *s);
         }
+        more
     };
     // The platform baseline: a timer probe on the loop's CPU with its policy, and the
     // optional busy load of a soak.
@@ -685,8 +762,16 @@ pub fn run_two_process(
     let mut interrupted = false;
     let mut failure = None;
     let mut safe_entries_seen = 0;
+    let mut rows_out = RowsOut::default();
+    let mut recording_failed = false;
     loop {
-        drain(&mut collected);
+        let behind = drain(&mut collected);
+        rows_out.release(&mut collected, config, false, writer.as_ref(), &faults);
+        if writer.as_ref().is_some_and(SinkThread::failed) {
+            // The disk is full (or the files cannot be written): stop the run cleanly.
+            recording_failed = true;
+            break;
+        }
         let last_tick = collected.last.map(|(_, seq)| seq);
         let safe_entries = collected.board.controller_sum(|c| c.safe_state_entries);
         if safe_entries > safe_entries_seen {
@@ -737,7 +822,8 @@ pub fn run_two_process(
             iox::remove_dead_nodes();
             let wait_until = Instant::now() + Duration::from_millis(backoff);
             while Instant::now() < wait_until && !stop.load(Ordering::Relaxed) {
-                drain(&mut collected);
+                let _ = drain(&mut collected);
+                rows_out.release(&mut collected, config, false, writer.as_ref(), &faults);
                 std::thread::sleep(Duration::from_millis(2));
             }
             let name = child.name;
@@ -760,15 +846,22 @@ pub fn run_two_process(
                 collected.board.plant_sum(|p| p.deadline_misses)
             );
         }
-        std::thread::sleep(Duration::from_millis(5));
+        if !behind {
+            std::thread::sleep(Duration::from_millis(5));
+        }
     }
     // Stop whoever is left, then collect everything they published.
+    let drain_all = |c: &mut Collected, rows_out: &mut RowsOut, faults: &Faults| {
+        while drain(c) {
+            rows_out.release(c, config, false, writer.as_ref(), faults);
+        }
+    };
     plant.terminate();
     plant.reap(Duration::from_secs(3));
-    drain(&mut collected);
+    drain_all(&mut collected, &mut rows_out, &faults);
     controller.terminate();
     controller.reap(Duration::from_secs(3));
-    drain(&mut collected);
+    drain_all(&mut collected, &mut rows_out, &faults);
     if let Some(why) = bridge.as_mut().and_then(BridgeChild::failure) {
         let at = collected.last.map_or(0, |(_, seq)| seq);
         faults.event(at, event_kind::CHILD_EXIT, why.clone());
@@ -800,32 +893,22 @@ pub fn run_two_process(
     for t in load {
         let _ = t.join();
     }
+    rows_out.release(&mut collected, config, true, writer.as_ref(), &faults);
+    let sink = writer.and_then(SinkThread::join);
     let Collected {
-        plant_rows,
-        controller_rows,
         timing: loop_timing,
         lost_rows,
         fallen_at: fallen_in_telemetry,
         faults: streamed_faults,
         ..
     } = collected;
-    let rows = join(config, &plant_rows, &controller_rows);
-    let mut fallen_at = None;
-    for row in &rows {
-        faults.count_row(row);
-        if row.flags & flags::FALLEN != 0 && fallen_at.is_none() {
-            fallen_at = Some(row.k);
-            faults.event(
-                row.k,
-                event_kind::FALLEN,
-                format!(
-                    "|x1| = {} rad is beyond limits.fallen-angle-rad",
-                    row.x1.abs()
-                ),
-            );
-        }
-        faults.plant_events(row.k, row.flags);
-    }
+    let RowsOut {
+        faults: row_faults,
+        fallen_at: fallen_in_rows,
+        ..
+    } = rows_out;
+    let mut fallen_at = fallen_in_rows;
+    faults.merge(row_faults);
     faults.merge(streamed_faults);
     if fallen_at.is_none() {
         if let Some(k) = fallen_in_telemetry {
@@ -861,7 +944,7 @@ pub fn run_two_process(
         });
     }
     Ok(LaunchOutcome {
-        rows,
+        sink,
         timing,
         loop_timing,
         probe,
@@ -869,49 +952,113 @@ pub fn run_two_process(
         fallen_at,
         interrupted,
         failure,
+        recording_failed,
     })
 }
 
-/// Joins the plant's and the controller's telemetry by (epoch, seq); plant epochs are
-/// numbered 0, 1, … in the order they appear.
-fn join(config: &Config, plant: &[PlantTelemetry], controller: &[ControllerTelemetry]) -> Vec<Row> {
-    let by_key: HashMap<(u64, u64), &ControllerTelemetry> =
-        controller.iter().map(|c| ((c.epoch, c.seq), c)).collect();
-    let mut epochs: Vec<u64> = Vec::new();
-    let mut rows = Vec::with_capacity(plant.len());
-    for p in plant {
-        let index = match epochs.iter().position(|e| *e == p.epoch) {
-            Some(i) => i,
-            None => {
-                epochs.push(p.epoch);
-                epochs.len() - 1
+/// Rows of each telemetry stream the drain takes per pass.
+const DRAIN_ROWS: usize = 4096;
+
+/// Rows per message to the writer thread.
+const SINK_BATCH: usize = 1024;
+
+/// The joined rows on their way to the writer: counted (faults, the fall) here, in
+/// order, and sent in batches; every few seconds the faults so far go too, for the
+/// rewritten report.json.
+#[derive(Default)]
+struct RowsOut {
+    batch: Vec<Row>,
+    faults: Faults,
+    fallen_at: Option<u64>,
+    last_faults_sent: Option<Instant>,
+}
+
+impl RowsOut {
+    fn release(
+        &mut self,
+        collected: &mut Collected,
+        config: &Config,
+        all: bool,
+        writer: Option<&SinkThread>,
+        launcher_faults: &Faults,
+    ) {
+        let (Some(join), Some(writer)) = (collected.join.as_mut(), writer) else {
+            return;
+        };
+        join.release(config, all, &mut self.batch);
+        if self.batch.is_empty() {
+            return;
+        }
+        for row in &self.batch {
+            self.faults.count_row(row);
+            if row.flags & flags::FALLEN != 0 && self.fallen_at.is_none() {
+                self.fallen_at = Some(row.k);
+                self.faults.event(
+                    row.k,
+                    event_kind::FALLEN,
+                    format!(
+                        "|x1| = {} rad is beyond limits.fallen-angle-rad",
+                        row.x1.abs()
+                    ),
+                );
             }
-        } as u64;
-        let c = by_key.get(&(p.epoch, p.seq));
-        let controller_flags = c.map_or(0, |c| c.flags);
-        let xd = config.reference.at(p.t_s).xd;
-        rows.push(Row {
-            epoch: index,
-            k: p.seq,
-            t: p.t_s,
-            x1: p.x1_rad,
-            x2: p.x2_rad_s,
-            xd,
-            e: xd - p.x1_rad,
-            controller: c.filter(|c| c.flags & flags::REJECTED_STATE == 0).map(|c| {
-                ControllerColumns {
-                    s: c.s,
-                    u: c.u,
-                    f_hat: c.f_hat,
-                    g_hat: c.g_hat,
-                    h_hat: c.h_hat,
-                }
-            }),
-            u_applied: p.u_applied,
-            f: p.f,
-            g: p.g,
-            flags: p.flags | controller_flags,
-        });
+            self.faults.plant_events(row.k, row.flags);
+        }
+        // In batches of at most SINK_BATCH rows: the writer's channel holds a bounded
+        // number of rows, however far a drain got behind.
+        for chunk in self.batch.chunks(SINK_BATCH) {
+            writer.send(SinkMessage::Rows(chunk.to_vec()));
+        }
+        self.batch.clear();
+        if self
+            .last_faults_sent
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
+            self.last_faults_sent = Some(Instant::now());
+            let mut so_far = launcher_faults.clone();
+            so_far.merge(self.faults.clone());
+            writer.send(SinkMessage::Faults(so_far));
+        }
     }
-    rows
+}
+
+/// One row of the join: the plant's row of a tick with the controller's, if it came
+/// (and was not a rejected state); plant epochs are numbered in the order they appear.
+fn joined_row(
+    config: &Config,
+    epochs: &mut Vec<u64>,
+    p: &PlantTelemetry,
+    c: Option<&ControllerTelemetry>,
+) -> Row {
+    let index = match epochs.iter().position(|e| *e == p.epoch) {
+        Some(i) => i,
+        None => {
+            epochs.push(p.epoch);
+            epochs.len() - 1
+        }
+    } as u64;
+    let controller_flags = c.map_or(0, |c| c.flags);
+    let xd = config.reference.at(p.t_s).xd;
+    Row {
+        epoch: index,
+        k: p.seq,
+        t: p.t_s,
+        x1: p.x1_rad,
+        x2: p.x2_rad_s,
+        xd,
+        e: xd - p.x1_rad,
+        controller: c
+            .filter(|c| c.flags & flags::REJECTED_STATE == 0)
+            .map(|c| ControllerColumns {
+                s: c.s,
+                u: c.u,
+                f_hat: c.f_hat,
+                g_hat: c.g_hat,
+                h_hat: c.h_hat,
+            }),
+        u_applied: p.u_applied,
+        f: p.f,
+        g: p.g,
+        flags: p.flags | controller_flags,
+    }
 }

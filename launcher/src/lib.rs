@@ -9,6 +9,7 @@
 //! - [`soak`]: `afsmc soak`'s report;
 //! - [`plots`], [`recording`], [`report_md`]: the PNG figures, `recording.mcap` and
 //!   `report.md`;
+//! - [`stream`]: a run's files written as it goes, in bounded memory;
 //! - [`compare`], [`watch`], [`tune`]: `afsmc compare`, `afsmc watch` and `afsmc tune`.
 //!
 //! ```
@@ -29,6 +30,7 @@ pub mod record;
 pub mod recording;
 pub mod report_md;
 pub mod soak;
+pub mod stream;
 pub mod timing;
 pub mod tune;
 pub mod watch;

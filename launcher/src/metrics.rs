@@ -130,6 +130,291 @@ impl TrackingMetrics {
     }
 }
 
+/// Up to this many samples of u after 2 s, the power share is the one FFT over all of
+/// them that [`power_share_above`] computes; a longer run (from about 133 s at 1 kHz)
+/// gets Welch's average over [`WELCH_SEGMENT`]-sample segments instead, so the memory a
+/// run holds does not grow with its length.
+pub const EXACT_SPECTRUM_MAX: usize = 1 << 17;
+
+/// Welch's segments: 2¹⁶ samples (65.5 s at 1 kHz, 0.015 Hz resolution), Hann-windowed,
+/// each its own mean removed, overlapping by half.
+pub const WELCH_SEGMENT: usize = 1 << 16;
+
+/// Σ_{f>cutoff} P / Σ_{f>0} P as the run goes: exact while the signal is short
+/// ([`EXACT_SPECTRUM_MAX`]), Welch's averaged periodogram beyond.
+pub struct StreamingPowerShare {
+    sample_rate_hz: f64,
+    cutoff_hz: f64,
+    /// Every sample, while there are at most EXACT_SPECTRUM_MAX.
+    exact: Option<Vec<f64>>,
+    /// The last WELCH_SEGMENT samples (a ring), and how many came since the last segment.
+    ring: Vec<f64>,
+    ring_at: usize,
+    since_segment: usize,
+    seen: usize,
+    above: f64,
+    total: f64,
+    segments: u64,
+    fft: Option<std::sync::Arc<dyn rustfft::Fft<f64>>>,
+    scratch: Vec<Complex<f64>>,
+}
+
+impl std::fmt::Debug for StreamingPowerShare {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamingPowerShare")
+            .field("exact", &self.exact)
+            .field("seen", &self.seen)
+            .field("segments", &self.segments)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StreamingPowerShare {
+    pub fn new(sample_rate_hz: f64, cutoff_hz: f64) -> Self {
+        Self {
+            sample_rate_hz,
+            cutoff_hz,
+            exact: Some(Vec::new()),
+            ring: Vec::new(),
+            ring_at: 0,
+            since_segment: 0,
+            seen: 0,
+            above: 0.0,
+            total: 0.0,
+            segments: 0,
+            fft: None,
+            scratch: Vec::new(),
+        }
+    }
+
+    pub fn push(&mut self, v: f64) {
+        if let Some(exact) = self.exact.as_mut() {
+            if exact.len() < EXACT_SPECTRUM_MAX {
+                exact.push(v);
+                return;
+            }
+            // Too long for one FFT: every sample so far through Welch's segments.
+            let kept = self.exact.take().unwrap_or_default();
+            for x in kept {
+                self.welch(x);
+            }
+        }
+        self.welch(v);
+    }
+
+    fn welch(&mut self, v: f64) {
+        if self.ring.len() < WELCH_SEGMENT {
+            self.ring.push(v);
+        } else {
+            self.ring[self.ring_at] = v;
+        }
+        self.ring_at = (self.ring_at + 1) % WELCH_SEGMENT;
+        self.seen += 1;
+        self.since_segment += 1;
+        if self.seen >= WELCH_SEGMENT && self.since_segment >= WELCH_SEGMENT / 2 {
+            self.since_segment = 0;
+            self.segment();
+        }
+    }
+
+    /// One Welch segment: the ring in time order, mean removed, Hann window, FFT.
+    fn segment(&mut self) {
+        let n = WELCH_SEGMENT;
+        let fft = self
+            .fft
+            .get_or_insert_with(|| FftPlanner::new().plan_fft_forward(n))
+            .clone();
+        let mean = self.ring.iter().sum::<f64>() / n as f64;
+        self.scratch.clear();
+        for i in 0..n {
+            let v = self.ring[(self.ring_at + i) % n];
+            let w = 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos();
+            self.scratch.push(Complex::new((v - mean) * w, 0.0));
+        }
+        fft.process(&mut self.scratch);
+        for (m, x) in self.scratch.iter().enumerate().take(n / 2 + 1).skip(1) {
+            let p = if 2 * m == n {
+                x.norm_sqr()
+            } else {
+                2.0 * x.norm_sqr()
+            };
+            self.total += p;
+            if m as f64 * self.sample_rate_hz / n as f64 > self.cutoff_hz {
+                self.above += p;
+            }
+        }
+        self.segments += 1;
+    }
+
+    /// The share: [`power_share_above`] of every sample while they were few, else the
+    /// ratio of Welch's averaged powers.
+    pub fn share(&self) -> Option<f64> {
+        match &self.exact {
+            Some(all) => power_share_above(all, self.sample_rate_hz, self.cutoff_hz),
+            None if self.total > 0.0 => Some(self.above / self.total),
+            None => Some(0.0),
+        }
+    }
+
+    /// How the share was computed: "fft" (one FFT over the whole signal) or
+    /// "welch-65536" (averaged segments).
+    pub fn method(&self) -> &'static str {
+        if self.exact.is_some() {
+            "fft"
+        } else {
+            "welch-65536"
+        }
+    }
+}
+
+/// ∫₀^horizon w dt by the trapezoid rule as the samples come (the same additions in the
+/// same order as [`integral`], so the same bits).
+#[derive(Clone, Copy, Debug)]
+struct RunningIntegral {
+    last: usize,
+    sum: f64,
+    previous: f64,
+}
+
+impl RunningIntegral {
+    fn new(horizon_s: f64, period_ns: u64) -> Self {
+        Self {
+            last: afsmc_common::time::tick_count(horizon_s, period_ns) as usize,
+            sum: 0.0,
+            previous: 0.0,
+        }
+    }
+
+    fn push(&mut self, index: usize, h: f64, value: f64) {
+        if index > self.last {
+            return;
+        }
+        if index > 0 {
+            self.sum += 0.5 * h * (self.previous + value);
+        }
+        self.previous = value;
+    }
+
+    fn value(&self, samples: usize) -> Option<f64> {
+        (samples > self.last).then_some(self.sum)
+    }
+}
+
+fn fold_in(acc: &mut Option<f64>, x: f64, init: f64, f: fn(f64, f64) -> f64) {
+    if !x.is_nan() {
+        *acc = Some(f(acc.unwrap_or(init), x));
+    }
+}
+
+/// [`TrackingMetrics::compute`] as the run goes, one sample at a time, in bounded memory:
+/// every figure is bit for bit the one `compute` gives over the same samples, except the
+/// power share of a run longer than [`EXACT_SPECTRUM_MAX`] samples after 2 s (Welch's).
+pub struct TrackingAccumulator {
+    period_ns: u64,
+    h: f64,
+    samples: usize,
+    first_after_2s: usize,
+    /// ITSE, ISE, IAE over 10 s and over 20 s.
+    integrals: [RunningIntegral; 6],
+    max_abs_e_after_2s: Option<f64>,
+    min_g_hat: Option<f64>,
+    max_abs_u: Option<f64>,
+    tv_sum: f64,
+    tv_previous: Option<f64>,
+    tail: usize,
+    spectrum: StreamingPowerShare,
+}
+
+impl std::fmt::Debug for TrackingAccumulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrackingAccumulator")
+            .field("samples", &self.samples)
+            .field("spectrum", &self.spectrum)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TrackingAccumulator {
+    pub fn new(period_ns: u64) -> Self {
+        let i10 = RunningIntegral::new(10.0, period_ns);
+        let i20 = RunningIntegral::new(20.0, period_ns);
+        Self {
+            period_ns,
+            h: period_ns as f64 / 1e9,
+            samples: 0,
+            first_after_2s: afsmc_common::time::tick_count(2.0, period_ns) as usize,
+            integrals: [i10, i20, i10, i20, i10, i20],
+            max_abs_e_after_2s: None,
+            min_g_hat: None,
+            max_abs_u: None,
+            tv_sum: 0.0,
+            tv_previous: None,
+            tail: 0,
+            spectrum: StreamingPowerShare::new(1e9 / period_ns as f64, 50.0),
+        }
+    }
+
+    /// The next tick's samples (the same four [`TrackingSamples`] holds).
+    pub fn push(&mut self, e: f64, u_applied: f64, u: f64, g_hat: f64) {
+        let k = self.samples;
+        let t = tick_time_s(k as u64, self.period_ns);
+        let weights = [t * e * e, t * e * e, e * e, e * e, e.abs(), e.abs()];
+        for (integral, w) in self.integrals.iter_mut().zip(weights) {
+            integral.push(k, self.h, w);
+        }
+        if k >= self.first_after_2s {
+            fold_in(&mut self.max_abs_e_after_2s, e, 0.0, |a, x| a.max(x.abs()));
+            if let Some(previous) = self.tv_previous {
+                self.tv_sum += (u_applied - previous).abs();
+            }
+            self.tv_previous = Some(u_applied);
+            self.tail += 1;
+            self.spectrum.push(u_applied);
+        }
+        fold_in(&mut self.min_g_hat, g_hat, f64::INFINITY, f64::min);
+        fold_in(&mut self.max_abs_u, u, 0.0, |a, x| a.max(x.abs()));
+        self.samples += 1;
+    }
+
+    /// Samples so far.
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+
+    /// How the power share is computed (see [`StreamingPowerShare::method`]).
+    pub fn spectrum_method(&self) -> &'static str {
+        self.spectrum.method()
+    }
+
+    /// The metrics of the samples so far; with `spectrum` false the power share is left
+    /// out (`None`), as in the reports rewritten while a run goes.
+    pub fn metrics(&self, spectrum: bool) -> TrackingMetrics {
+        let n = self.samples;
+        let [itse10, itse20, ise10, ise20, iae10, iae20] = self.integrals;
+        let total_variation = (self.tail >= 2).then(|| {
+            let span = (self.tail - 1) as f64 * self.period_ns as f64 / 1e9;
+            self.tv_sum / span
+        });
+        TrackingMetrics {
+            itse_10s: itse10.value(n),
+            itse_20s: itse20.value(n),
+            ise_10s: ise10.value(n),
+            ise_20s: ise20.value(n),
+            iae_10s: iae10.value(n),
+            iae_20s: iae20.value(n),
+            max_abs_e_after_2s: self.max_abs_e_after_2s,
+            min_g_hat: self.min_g_hat,
+            max_abs_u: self.max_abs_u,
+            u_total_variation_per_s: total_variation,
+            u_power_share_above_50hz: if spectrum {
+                self.spectrum.share()
+            } else {
+                None
+            },
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,5 +481,80 @@ mod tests {
         });
         assert!((m.u_total_variation_per_s.unwrap() - 2000.0).abs() < 1e-9);
         assert_eq!(m.max_abs_e_after_2s, Some(1.0));
+    }
+
+    fn noisy(n: usize, seed: u64) -> Vec<f64> {
+        let mut x = seed;
+        (0..n)
+            .map(|k| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (k as f64 * 0.01).sin() + ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.1
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_accumulator_gives_the_same_bits_as_compute() {
+        for n in [0, 1, 3, 1999, 2001, 2005, 10_001, 18_001, 20_001, 25_000] {
+            let e = noisy(n, 1);
+            let u_applied = noisy(n, 2);
+            let mut u = noisy(n, 3);
+            if n > 10 {
+                u[5] = f64::NAN;
+            }
+            let g_hat = noisy(n, 4);
+            let whole = TrackingMetrics::compute(&TrackingSamples {
+                period_ns: 1_000_000,
+                e: &e,
+                u_applied: &u_applied,
+                u: &u,
+                g_hat: &g_hat,
+            });
+            let mut acc = TrackingAccumulator::new(1_000_000);
+            for k in 0..n {
+                acc.push(e[k], u_applied[k], u[k], g_hat[k]);
+            }
+            let streamed = acc.metrics(true);
+            let bits = |m: &TrackingMetrics| {
+                [
+                    m.itse_10s,
+                    m.itse_20s,
+                    m.ise_10s,
+                    m.ise_20s,
+                    m.iae_10s,
+                    m.iae_20s,
+                    m.max_abs_e_after_2s,
+                    m.min_g_hat,
+                    m.max_abs_u,
+                    m.u_total_variation_per_s,
+                    m.u_power_share_above_50hz,
+                ]
+                .map(|v| v.map(f64::to_bits))
+            };
+            assert_eq!(bits(&whole), bits(&streamed), "n = {n}");
+            assert_eq!(acc.spectrum_method(), "fft");
+        }
+    }
+
+    #[test]
+    fn a_long_signal_goes_to_welch_and_still_separates_slow_from_fast() {
+        let n = EXACT_SPECTRUM_MAX + 3 * WELCH_SEGMENT;
+        let mut slow = StreamingPowerShare::new(1000.0, 50.0);
+        let mut fast = StreamingPowerShare::new(1000.0, 50.0);
+        let mut mixed = StreamingPowerShare::new(1000.0, 50.0);
+        for k in 0..n {
+            let s = (2.0 * std::f64::consts::PI * k as f64 / 1000.0).sin();
+            let f = (2.0 * std::f64::consts::PI * 200.0 * k as f64 / 1000.0).sin();
+            slow.push(s);
+            fast.push(f);
+            mixed.push(s + f);
+        }
+        assert_eq!(slow.method(), "welch-65536");
+        assert!(slow.share().unwrap() < 1e-6);
+        assert!(fast.share().unwrap() > 0.999);
+        // Equal amplitudes: half the power above 50 Hz.
+        assert!((mixed.share().unwrap() - 0.5).abs() < 1e-3);
     }
 }

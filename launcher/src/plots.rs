@@ -329,8 +329,17 @@ fn draw_panel(
     Ok(())
 }
 
-/// Draws `panels` stacked vertically under `title` into a PNG at `path`.
+/// Draws `panels` stacked vertically under `title` into a PNG at `path`; a PNG that
+/// could not be written whole (a full disk) is removed, not left cut.
 pub fn draw_panels(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotError> {
+    let result = draw_panels_inner(path, title, panels);
+    if result.is_err() {
+        let _ = std::fs::remove_file(path);
+    }
+    result
+}
+
+fn draw_panels_inner(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotError> {
     ensure_font()?;
     let err = draw_error(path);
     let height = 80 + 400 * panels.len() as u32;

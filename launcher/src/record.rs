@@ -300,10 +300,17 @@ pub struct RecordingCost {
     pub compute_mean_ns: Option<f64>,
 }
 
-/// `report.json`, schema `afsmc-report/1`.
+/// The schema of `report.json` (docs/report.md says what changed between versions).
+pub const REPORT_SCHEMA: &str = "afsmc-report/2";
+
+/// `report.json`, schema [`REPORT_SCHEMA`].
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub schema: &'static str,
+    /// False while the run goes (the file is rewritten every few seconds) and when the
+    /// run's files could not be written whole; true once the run has ended and every
+    /// file is written.
+    pub complete: bool,
     pub version: &'static str,
     pub wire_version: u32,
     pub seed: u64,
@@ -314,7 +321,19 @@ pub struct Report {
     pub period_ns: u64,
     pub duration_s: f64,
     pub ticks: u64,
+    /// Rows written to telemetry.csv (one per tick joined).
+    pub recorded_ticks: u64,
+    /// The wall clock of the run's start, ns since the UNIX epoch (recording.mcap's log
+    /// times are this plus t).
+    pub start_unix_ns: u64,
     pub interrupted: bool,
+    /// The checkpoint θ was restored from at the start, if any (`--resume-theta`).
+    pub theta_resumed_from: Option<String>,
+    /// Why the run's files stopped being written (a full disk), if they did.
+    pub recording_failure: Option<String>,
+    /// How `tracking.u_power_share_above_50hz` was computed: "fft" (one FFT over every
+    /// sample after 2 s) or "welch-65536" (a run longer than about 133 s at 1 kHz).
+    pub power_share_method: &'static str,
     pub tracking: TrackingMetrics,
     pub timing: Timing,
     pub faults: Faults,
@@ -333,9 +352,33 @@ impl Report {
         faults: Faults,
         interrupted: bool,
     ) -> Self {
-        let tracking = tracking_metrics(config, rows);
+        let mut report = Self::from_tracking(
+            config,
+            tracking_metrics(config, rows),
+            timing,
+            faults,
+            interrupted,
+        );
+        report.recorded_ticks = rows.len() as u64;
+        report
+    }
+
+    /// Assembles the report of a run from its metrics (computed as the run went).
+    pub fn from_tracking(
+        config: &Config,
+        tracking: TrackingMetrics,
+        timing: Timing,
+        faults: Faults,
+        interrupted: bool,
+    ) -> Self {
         Report {
-            schema: "afsmc-report/1",
+            schema: REPORT_SCHEMA,
+            complete: true,
+            recorded_ticks: 0,
+            start_unix_ns: 0,
+            theta_resumed_from: None,
+            recording_failure: None,
+            power_share_method: "fft",
             version: env!("CARGO_PKG_VERSION"),
             wire_version: WIRE_VERSION,
             seed: config.run.seed,
@@ -354,10 +397,10 @@ impl Report {
         }
     }
 
-    /// Writes it as pretty JSON.
+    /// Writes it as pretty JSON, whole or not at all (a temporary file renamed).
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, text + "\n")
+        crate::stream::write_atomically(path, (text + "\n").as_bytes())
     }
 }
 

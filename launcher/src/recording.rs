@@ -10,6 +10,8 @@
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write as _};
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 
 use afsmc_config::Config;
 use serde::Serialize;
@@ -157,23 +159,32 @@ pub fn schemas() -> [(&'static str, serde_json::Value); 3] {
     ]
 }
 
-/// Log times in ns: t, carried on across plant epochs so they never decrease.
-fn log_times(rows: &[Row], period_ns: u64) -> Vec<u64> {
-    let mut out = Vec::with_capacity(rows.len());
-    let mut offset: u64 = 0;
-    let mut previous: Option<(u64, u64)> = None;
-    for row in rows {
+/// Log times in ns since the run's start: t, carried on across plant epochs so they
+/// never decrease.
+#[derive(Clone, Copy, Debug, Default)]
+struct LogClock {
+    offset: u64,
+    previous: Option<(u64, u64)>,
+}
+
+impl LogClock {
+    fn next(&mut self, row: &Row, period_ns: u64) -> u64 {
         let t_ns = (row.t.max(0.0) * 1e9).round() as u64;
-        if let Some((epoch, last)) = previous {
-            if row.epoch != epoch || offset + t_ns < last {
-                offset = (last + period_ns).saturating_sub(t_ns);
+        if let Some((epoch, last)) = self.previous {
+            if row.epoch != epoch || self.offset + t_ns < last {
+                self.offset = (last + period_ns).saturating_sub(t_ns);
             }
         }
-        let at = offset + t_ns;
-        out.push(at);
-        previous = Some((row.epoch, at));
+        let at = self.offset + t_ns;
+        self.previous = Some((row.epoch, at));
+        at
     }
-    out
+}
+
+#[cfg(test)]
+fn log_times(rows: &[Row], period_ns: u64) -> Vec<u64> {
+    let mut clock = LogClock::default();
+    rows.iter().map(|r| clock.next(r, period_ns)).collect()
 }
 
 /// What was written.
@@ -183,59 +194,161 @@ pub struct RecordingSummary {
     pub messages_per_channel: u64,
 }
 
-/// Writes `rows` as an MCAP file at `path`, with the run's configuration as metadata.
-pub fn write_mcap(
-    path: &Path,
-    config: &Config,
-    rows: &[Row],
-) -> Result<RecordingSummary, RecordingError> {
-    let mcap_err = |source| RecordingError::Mcap {
-        path: path.display().to_string(),
-        source,
-    };
-    let file = std::fs::File::create(path).map_err(|source| RecordingError::Create {
-        path: path.display().to_string(),
-        source,
-    })?;
-    let mut writer = mcap::WriteOptions::new()
-        .library(concat!("afsmc ", env!("CARGO_PKG_VERSION")))
-        .create(BufWriter::new(file))
-        .map_err(mcap_err)?;
+/// The file under the MCAP writer: counts the bytes that reached it, and once `dead`
+/// refuses every write, so that a writer dropped after a failure adds nothing.
+struct Tracked {
+    file: BufWriter<std::fs::File>,
+    shared: Arc<TrackedState>,
+}
 
-    let mut channels = [0u16; 3];
-    for (i, (name, schema)) in schemas().iter().enumerate() {
-        let data = serde_json::to_vec(schema)?;
-        let schema_id = writer
-            .add_schema(name, "jsonschema", &data)
+/// What [`Tracked`] shares with its [`McapStream`] (the MCAP writer owns the file).
+#[derive(Debug, Default)]
+struct TrackedState {
+    position: AtomicU64,
+    dead: AtomicBool,
+}
+
+impl std::io::Write for Tracked {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.shared.dead.load(Ordering::Relaxed) {
+            return Err(std::io::Error::other("the recording was stopped"));
+        }
+        let n = self.file.write(buf)?;
+        self.shared.position.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.shared.dead.load(Ordering::Relaxed) {
+            return Err(std::io::Error::other("the recording was stopped"));
+        }
+        self.file.flush()
+    }
+}
+
+impl std::io::Seek for Tracked {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        if self.shared.dead.load(Ordering::Relaxed) {
+            return Err(std::io::Error::other("the recording was stopped"));
+        }
+        let at = self.file.seek(pos)?;
+        self.shared.position.store(at, Ordering::Relaxed);
+        Ok(at)
+    }
+}
+
+/// `recording.mcap` written as the run goes: chunked (one chunk at least every
+/// [`McapStream::flush`]), so a file cut anywhere — a killed launcher, a full disk —
+/// reads back up to its last whole chunk.
+pub struct McapStream {
+    path: std::path::PathBuf,
+    writer: Option<mcap::Writer<Tracked>>,
+    shared: Arc<TrackedState>,
+    channels: [u16; 3],
+    clock: LogClock,
+    period_ns: u64,
+    start_unix_ns: u64,
+    buf: Vec<u8>,
+    messages: u64,
+    /// The file's length after the last successful flush: whole up to here.
+    good_len: u64,
+}
+
+impl std::fmt::Debug for McapStream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapStream")
+            .field("path", &self.path)
+            .field("messages", &self.messages)
+            .field("good_len", &self.good_len)
+            .finish_non_exhaustive()
+    }
+}
+
+impl McapStream {
+    /// Creates the file and writes the header, the schemas, the channels and the run's
+    /// configuration as metadata. Log times are `start_unix_ns` + t (the wall clock of
+    /// the run's start, so a viewer shows the date of the run).
+    pub fn create(
+        path: &Path,
+        config: &Config,
+        start_unix_ns: u64,
+    ) -> Result<Self, RecordingError> {
+        let mcap_err = |source| RecordingError::Mcap {
+            path: path.display().to_string(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(|source| RecordingError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let shared = Arc::new(TrackedState::default());
+        let mut writer = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            .library(concat!("afsmc ", env!("CARGO_PKG_VERSION")))
+            .compression_threads(0)
+            .create(Tracked {
+                file: BufWriter::new(file),
+                shared: Arc::clone(&shared),
+            })
             .map_err(mcap_err)?;
-        channels[i] = writer
-            .add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new())
-            .map_err(mcap_err)?;
+
+        let mut channels = [0u16; 3];
+        for (i, (name, schema)) in schemas().iter().enumerate() {
+            let data = serde_json::to_vec(schema)?;
+            let schema_id = writer
+                .add_schema(name, "jsonschema", &data)
+                .map_err(mcap_err)?;
+            channels[i] = writer
+                .add_channel(schema_id, TOPICS[i], "json", &BTreeMap::new())
+                .map_err(mcap_err)?;
+        }
+        let metadata = mcap::records::Metadata {
+            name: "afsmc-run".into(),
+            metadata: BTreeMap::from([
+                ("profile".to_string(), config.profile.clone()),
+                (
+                    "scenario".to_string(),
+                    config.run.scenario.name().to_string(),
+                ),
+                (
+                    "controller".to_string(),
+                    config.controller.kind.name().to_string(),
+                ),
+                ("mode".to_string(), config.run.mode.name().to_string()),
+                ("period_ns".to_string(), config.timing.period_ns.to_string()),
+                ("start_unix_ns".to_string(), start_unix_ns.to_string()),
+                ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ("config.toml".to_string(), config.to_toml()),
+            ]),
+        };
+        writer.write_metadata(&metadata).map_err(mcap_err)?;
+        let mut stream = Self {
+            path: path.to_path_buf(),
+            writer: Some(writer),
+            shared,
+            channels,
+            clock: LogClock::default(),
+            period_ns: config.timing.period_ns,
+            start_unix_ns,
+            buf: Vec::with_capacity(256),
+            messages: 0,
+            good_len: 0,
+        };
+        stream.flush()?;
+        Ok(stream)
     }
 
-    let metadata = mcap::records::Metadata {
-        name: "afsmc-run".into(),
-        metadata: BTreeMap::from([
-            ("profile".to_string(), config.profile.clone()),
-            (
-                "scenario".to_string(),
-                config.run.scenario.name().to_string(),
-            ),
-            (
-                "controller".to_string(),
-                config.controller.kind.name().to_string(),
-            ),
-            ("mode".to_string(), config.run.mode.name().to_string()),
-            ("period_ns".to_string(), config.timing.period_ns.to_string()),
-            ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-            ("config.toml".to_string(), config.to_toml()),
-        ]),
-    };
-    writer.write_metadata(&metadata).map_err(mcap_err)?;
+    fn err(&self, source: mcap::McapError) -> RecordingError {
+        RecordingError::Mcap {
+            path: self.path.display().to_string(),
+            source,
+        }
+    }
 
-    let times = log_times(rows, config.timing.period_ns);
-    let mut buf = Vec::with_capacity(256);
-    for (row, &at) in rows.iter().zip(&times) {
+    /// Adds one row: a message on each channel.
+    pub fn push(&mut self, row: &Row) -> Result<(), RecordingError> {
+        let at = self
+            .start_unix_ns
+            .saturating_add(self.clock.next(row, self.period_ns));
         let c = row.controller;
         let messages: [&dyn erased::Json; 3] = [
             &StateMessage {
@@ -268,31 +381,95 @@ pub fn write_mcap(
                 flags: row.flags,
             },
         ];
-        for (channel_id, message) in channels.iter().zip(messages) {
-            buf.clear();
-            message.write_json(&mut buf)?;
-            writer
-                .write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id: *channel_id,
-                        // The sequence is k (an MCAP sequence is 32 bits: a 50-day run wraps).
-                        sequence: row.k as u32,
-                        log_time: at,
-                        publish_time: at,
-                    },
-                    &buf,
-                )
-                .map_err(mcap_err)?;
+        for (i, message) in messages.into_iter().enumerate() {
+            self.buf.clear();
+            message.write_json(&mut self.buf)?;
+            let header = mcap::records::MessageHeader {
+                channel_id: self.channels[i],
+                // The sequence is k (an MCAP sequence is 32 bits: a 50-day run wraps).
+                sequence: row.k as u32,
+                log_time: at,
+                publish_time: at,
+            };
+            let Some(writer) = self.writer.as_mut() else {
+                return Ok(());
+            };
+            if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
+                return Err(self.fail(e));
+            }
+        }
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Ends the current chunk and hands everything to the file.
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        match writer.flush() {
+            Ok(()) => {
+                self.good_len = self.shared.position.load(Ordering::Relaxed);
+                Ok(())
+            }
+            Err(e) => Err(self.fail(e)),
         }
     }
-    writer.finish().map_err(mcap_err)?;
-    writer
-        .into_inner()
-        .flush()
-        .map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
-    Ok(RecordingSummary {
-        messages_per_channel: rows.len() as u64,
-    })
+
+    /// After a failed write: stops the writer (it writes nothing more, not even on drop)
+    /// and cuts the file back to the end of its last whole chunk.
+    fn fail(&mut self, e: mcap::McapError) -> RecordingError {
+        self.shared.dead.store(true, Ordering::Relaxed);
+        drop(self.writer.take());
+        if let Ok(file) = std::fs::OpenOptions::new().write(true).open(&self.path) {
+            let _ = file.set_len(self.good_len);
+        }
+        self.err(e)
+    }
+
+    /// Writes the summary and the footer: the file is complete.
+    pub fn finish(mut self) -> Result<RecordingSummary, RecordingError> {
+        let Some(mut writer) = self.writer.take() else {
+            return Ok(RecordingSummary {
+                messages_per_channel: self.messages,
+            });
+        };
+        let finished = writer.finish().map(|_| ());
+        if let Err(e) = finished {
+            self.writer = Some(writer);
+            return Err(self.fail(e));
+        }
+        let mut inner = writer.into_inner();
+        inner
+            .flush()
+            .map_err(|e| self.err(mcap::McapError::Io(e)))?;
+        Ok(RecordingSummary {
+            messages_per_channel: self.messages,
+        })
+    }
+
+    /// Messages written per channel.
+    pub fn messages_per_channel(&self) -> u64 {
+        self.messages
+    }
+}
+
+/// The profile in the MCAP header.
+pub const PROFILE: &str = "afsmc";
+
+/// Writes `rows` as an MCAP file at `path`, with the run's configuration as metadata and
+/// log times `start_unix_ns` + t.
+pub fn write_mcap(
+    path: &Path,
+    config: &Config,
+    rows: &[Row],
+    start_unix_ns: u64,
+) -> Result<RecordingSummary, RecordingError> {
+    let mut stream = McapStream::create(path, config, start_unix_ns)?;
+    for row in rows {
+        stream.push(row)?;
+    }
+    stream.finish()
 }
 
 /// Serialising three different message types through one loop.

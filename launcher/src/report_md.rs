@@ -242,15 +242,33 @@ pub struct RunOutputs {
 /// `report.json`. A failure here is logged and does not fail the run: the run's result
 /// is in `report.json` and `telemetry.csv` already.
 pub fn write_run_outputs(out: &Path, config: &Config, report: &Report, rows: &[Row]) -> RunOutputs {
-    let mut outputs = RunOutputs::default();
-    match plots::write_run_plots(out, report, rows) {
+    let mcap_path = out.join("recording.mcap");
+    let recording = match recording::write_mcap(&mcap_path, config, rows, report.start_unix_ns) {
+        Ok(_) => Some(mcap_path),
+        Err(e) => {
+            tracing::warn!("no recording: {e}");
+            None
+        }
+    };
+    write_figures_and_markdown(out, report, rows, recording)
+}
+
+/// Writes the figures (drawn from `plot_rows`) and `report.md` into `out`, where
+/// `recording.mcap` and `telemetry.csv` were written as the run went. A figure or a
+/// report.md that cannot be written whole is not left behind half-written.
+pub fn write_figures_and_markdown(
+    out: &Path,
+    report: &Report,
+    plot_rows: &[Row],
+    recording: Option<PathBuf>,
+) -> RunOutputs {
+    let mut outputs = RunOutputs {
+        recording,
+        ..RunOutputs::default()
+    };
+    match plots::write_run_plots(out, report, plot_rows) {
         Ok(figures) => outputs.figures = figures,
         Err(e) => tracing::warn!("no plots: {e}"),
-    }
-    let mcap_path = out.join("recording.mcap");
-    match recording::write_mcap(&mcap_path, config, rows) {
-        Ok(_) => outputs.recording = Some(mcap_path),
-        Err(e) => tracing::warn!("no recording: {e}"),
     }
     let mut files: Vec<String> = ["report.json", "telemetry.csv", "config.toml"]
         .into_iter()
@@ -260,13 +278,14 @@ pub fn write_run_outputs(out: &Path, config: &Config, report: &Report, rows: &[R
         files.push("recording.mcap".into());
     }
     files.extend(outputs.figures.iter().map(|f| f.file.clone()));
-    for log in ["controller.log", "plant.log"] {
-        if out.join(log).is_file() {
+    for log in ["controller.log", "plant.log", "bridge.log"] {
+        if out.join(log).is_file() && report.mode != "inprocess" {
             files.push(log.into());
         }
     }
     let md_path = out.join("report.md");
-    match std::fs::write(&md_path, render(report, &outputs.figures, &files)) {
+    let text = render(report, &outputs.figures, &files);
+    match crate::stream::write_atomically(&md_path, text.as_bytes()) {
         Ok(()) => outputs.report_md = Some(md_path),
         Err(e) => tracing::warn!("cannot write {}: {e}", md_path.display()),
     }

@@ -13,6 +13,9 @@ use afsmc_config::{Config, Scenario};
 use afsmc_launcher::recording::{write_mcap, TOPICS};
 use afsmc_launcher::{run_inprocess, Row};
 
+/// A run's start on the wall clock: 2025-12-16 06:00:00 UTC.
+const START: u64 = 1_765_864_800_000_000_000;
+
 fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("recording-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
@@ -59,7 +62,7 @@ fn the_recording_has_every_tick_of_every_channel_in_order() {
     let (config, rows) = short_run(0.5);
     assert_eq!(rows.len(), 501);
     let path = scratch("every-tick").join("recording.mcap");
-    let summary = write_mcap(&path, &config, &rows).unwrap();
+    let summary = write_mcap(&path, &config, &rows, START).unwrap();
     assert_eq!(summary.messages_per_channel, 501);
 
     let by_topic = read_back(&path);
@@ -84,8 +87,8 @@ fn the_recording_has_every_tick_of_every_channel_in_order() {
             assert_eq!(json["k"], row.k, "{topic}: the message is tick k's");
             assert_eq!(
                 *log_time,
-                (row.t * 1e9).round() as u64,
-                "{topic}: log time is t"
+                START + (row.t * 1e9).round() as u64,
+                "{topic}: log time is the run's start on the wall clock plus t"
             );
             assert_eq!(json["t"].as_f64(), Some(row.t), "{topic}");
         }
@@ -224,7 +227,7 @@ fn a_tick_without_an_answer_and_a_plant_restart_stay_in_the_recording() {
     let restart: Vec<Row> = rows.iter().map(|r| Row { epoch: 1, ..*r }).collect();
     rows.extend(restart);
     let path = scratch("restart").join("recording.mcap");
-    write_mcap(&path, &config, &rows).unwrap();
+    write_mcap(&path, &config, &rows, START).unwrap();
     let by_topic = read_back(&path);
     for topic in TOPICS {
         let messages = &by_topic[topic];

@@ -7,8 +7,10 @@ use std::sync::Arc;
 
 use afsmc_common::wire::check_instance_name;
 use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, Scenario};
-use afsmc_launcher::record::{summary, write_telemetry_csv, Report, Timing};
-use afsmc_launcher::{launcher, run_inprocess, soak as soak_report_mod, tune};
+use afsmc_launcher::inprocess::run_inprocess_streaming;
+use afsmc_launcher::record::{summary, Report, Timing};
+use afsmc_launcher::stream::RunSink;
+use afsmc_launcher::{launcher, soak as soak_report_mod, tune};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -405,11 +407,26 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         out = %out.display(),
         "running"
     );
-    let (rows, timing, faults, fallen_at, interrupted, failure) =
+    let start_unix_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let theta_resumed_from = None;
+    let sink = RunSink::create(&out, &config, start_unix_ns, theta_resumed_from.clone())
+        .with_context(|| format!("cannot start writing the run into {}", out.display()))?;
+    let (sink, timing, faults, fallen_at, interrupted, failure) =
         if config.run.mode == Mode::Inprocess {
-            let o = run_inprocess(&config, &stop)?;
+            let mut sink = sink;
+            let mut n: u32 = 0;
+            let o = run_inprocess_streaming(&config, &stop, |row| {
+                sink.push(row);
+                n = n.wrapping_add(1);
+                if n.is_multiple_of(1024) {
+                    sink.tick();
+                }
+                sink.failure().is_none()
+            })?;
             (
-                o.rows,
+                Some(sink),
                 Timing::default(),
                 o.faults,
                 o.fallen_at,
@@ -423,11 +440,14 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 &out,
                 &instance,
                 args.log_level.as_deref(),
-                &launcher::LaunchOptions::default(),
+                launcher::LaunchOptions {
+                    load_threads: 0,
+                    sink: Some(sink),
+                },
                 &stop,
             )?;
             (
-                o.rows,
+                o.sink,
                 o.timing,
                 o.faults,
                 o.fallen_at,
@@ -435,16 +455,35 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 o.failure,
             )
         };
-    write_telemetry_csv(&out.join("telemetry.csv"), &rows)
-        .with_context(|| format!("cannot write {}", out.join("telemetry.csv").display()))?;
-    let report = Report::new(&config, &rows, timing, faults, interrupted);
-    report
-        .write(&out.join("report.json"))
-        .with_context(|| format!("cannot write {}", out.join("report.json").display()))?;
-    afsmc_launcher::report_md::write_run_outputs(&out, &config, &report, &rows);
+    let Some(sink) = sink else {
+        anyhow::bail!("the telemetry writer thread ended unexpectedly; see the log above");
+    };
+    let end = sink.finish();
+    let mut report = Report::from_tracking(&config, end.tracking, timing, faults, interrupted);
+    report.complete = end.failure.is_none();
+    report.recorded_ticks = end.rows;
+    report.start_unix_ns = start_unix_ns;
+    report.theta_resumed_from = theta_resumed_from;
+    report.recording_failure.clone_from(&end.failure);
+    report.power_share_method = end.spectrum_method;
+    if let Err(e) = report.write(&out.join("report.json")) {
+        eprintln!(
+            "afsmc: cannot write {}: {e}; the report.json left there is the last one written              while the run went (\"complete\": false)",
+            out.join("report.json").display()
+        );
+    }
+    let recording = end.recording_complete.then(|| out.join("recording.mcap"));
+    afsmc_launcher::report_md::write_figures_and_markdown(&out, &report, &end.plot_rows, recording);
     print!("{}", summary(&report));
     println!("  written to {}", out.display());
 
+    if let Some(why) = &end.failure {
+        eprintln!(
+            "afsmc: the run stopped because its files could not be written: {why}. Free some \
+             space (or choose another --out) and run again."
+        );
+        return Ok(ExitCode::from(1));
+    }
     if interrupted {
         return Ok(signals.exit_code());
     }
@@ -486,8 +525,8 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let signals = Signals::install()?;
     tracing::info!(duration_s = config.run.duration_s, load_threads = args.load, instance = %instance, out = %out.display(), "soak running");
     let options = launcher::LaunchOptions {
-        keep_rows: false,
         load_threads: args.load,
+        sink: None,
     };
     let outcome = launcher::run_two_process(
         &config,
@@ -495,7 +534,7 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         &out,
         &instance,
         args.log_level.as_deref(),
-        &options,
+        options,
         &signals.stop,
     )?;
     let report = Report::new(
