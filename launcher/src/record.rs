@@ -452,10 +452,10 @@ pub fn summary(report: &Report) -> String {
         report.mode,
         report.ticks,
         report.period_ns as f64 / 1e6,
-        if report.interrupted {
-            " · INTERRUPTED"
-        } else {
-            ""
+        match (report.interrupted, report.complete) {
+            (true, _) => " · INTERRUPTED",
+            (false, false) => " · INCOMPLETE (the run's files could not be written whole)",
+            _ => "",
         }
     );
     let _ = writeln!(s, "  {:<34} {:>14} {:>14}", "tracking", "0-10 s", "0-20 s");

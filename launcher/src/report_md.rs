@@ -91,11 +91,33 @@ pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
     let _ = writeln!(md, "| seed | {} |", report.seed);
     let _ = writeln!(
         md,
-        "| interrupted | {} |\n",
+        "| interrupted | {} |",
         if report.interrupted {
             "**yes** (stopped by a signal)"
         } else {
             "no"
+        }
+    );
+    let _ = writeln!(
+        md,
+        "| θ at the start | {} |",
+        report.theta_resumed_from.as_deref().map_or_else(
+            || "the profile's (no checkpoint)".to_string(),
+            |f| format!("**resumed** from the checkpoint `{f}`")
+        )
+    );
+    let _ = writeln!(
+        md,
+        "| complete | {} |\n",
+        match &report.recording_failure {
+            Some(why) => format!(
+                "**no**: {} of {} rows recorded; {}",
+                report.recorded_ticks,
+                report.ticks + 1,
+                why.replace('|', "\\|")
+            ),
+            None if !report.complete => "**no**".to_string(),
+            None => format!("yes, {} rows", report.recorded_ticks),
         }
     );
 

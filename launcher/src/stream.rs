@@ -64,6 +64,9 @@ struct CsvStream {
     buf: String,
     /// The file's length after the last successful write (a line boundary).
     good_len: u64,
+    /// Rows in `buf`, and rows whole in the file.
+    buffered_rows: u64,
+    written_rows: u64,
 }
 
 impl CsvStream {
@@ -76,6 +79,8 @@ impl CsvStream {
             file: Some(file),
             buf: String::with_capacity(1 << 16),
             good_len: 0,
+            buffered_rows: 0,
+            written_rows: 0,
         };
         stream.buf.push_str(CSV_HEADER);
         stream.buf.push('\n');
@@ -87,6 +92,7 @@ impl CsvStream {
             return Ok(());
         }
         row.write_csv(&mut self.buf);
+        self.buffered_rows += 1;
         if self.buf.len() >= 1 << 20 {
             self.flush()?;
         }
@@ -100,6 +106,8 @@ impl CsvStream {
         match file.write_all(self.buf.as_bytes()) {
             Ok(()) => {
                 self.good_len += self.buf.len() as u64;
+                self.written_rows += self.buffered_rows;
+                self.buffered_rows = 0;
                 self.buf.clear();
                 Ok(())
             }
@@ -349,10 +357,10 @@ impl RunSink {
 
     fn disk_error(&self, file: &str, e: &std::io::Error) -> String {
         format!(
-            "cannot write {}: {e}; the recording stopped after {} rows, every file is valid up \
-             to its last whole row",
+            "cannot write {}: {e}; the recording stopped: telemetry.csv holds the first {} rows \
+             whole, recording.mcap its whole chunks",
             self.out.join(file).display(),
-            self.rows
+            self.csv.written_rows
         )
     }
 
@@ -451,7 +459,11 @@ impl RunSink {
             spectrum_method: self.tracking.spectrum_method(),
             plot_rows: self.plot.rows(),
             plot_whole: self.plot.is_whole(),
-            rows: self.rows,
+            rows: if self.failure.is_some() {
+                self.csv.written_rows
+            } else {
+                self.rows
+            },
             recording_complete,
             failure: self.failure,
         }

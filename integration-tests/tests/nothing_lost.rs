@@ -1,0 +1,231 @@
+//! A failure late in a run keeps what came before: the launcher killed with SIGKILL half
+//! way through, and a disk that fills while the run writes (a small tmpfs).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use integration_tests::{bin, instance, scratch, Guard};
+
+const HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags";
+
+/// The rows of a telemetry.csv cut anywhere: every whole line after the header, checked
+/// to have 16 fields and consecutive k; a last line without its newline is left out.
+fn whole_rows(path: &Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines: Vec<&str> = text.split_inclusive('\n').collect();
+    if lines.last().is_some_and(|l| !l.ends_with('\n')) {
+        lines.pop();
+    }
+    assert_eq!(lines.first().map(|l| l.trim_end()), Some(HEADER));
+    let ks: Vec<u64> = lines[1..]
+        .iter()
+        .map(|line| {
+            let fields: Vec<&str> = line.trim_end().split(',').collect();
+            assert_eq!(fields.len(), 16, "a whole row has 16 fields: {line:?}");
+            for f in [2, 3, 4, 9, 13, 14] {
+                let _: f64 = fields[f].parse().expect("a number");
+            }
+            fields[1].parse().expect("k")
+        })
+        .collect();
+    assert!(
+        ks.windows(2).all(|w| w[1] == w[0] + 1),
+        "the rows are consecutive ticks"
+    );
+    ks
+}
+
+/// The messages of a recording.mcap that may have been cut: (topic, k) in file order, read
+/// with a streaming reader up to where the file stops being whole.
+fn mcap_messages(path: &Path) -> (Vec<(String, u64)>, bool) {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let mut cut = false;
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        match message {
+            Ok(m) => {
+                let json: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                out.push((m.channel.topic.clone(), json["k"].as_u64().unwrap()));
+            }
+            Err(_) => {
+                cut = true;
+                break;
+            }
+        }
+    }
+    (out, cut)
+}
+
+fn per_topic(messages: &[(String, u64)], topic: &str) -> Vec<u64> {
+    messages
+        .iter()
+        .filter(|(t, _)| t == topic)
+        .map(|(_, k)| *k)
+        .collect()
+}
+
+#[test]
+fn a_killed_launcher_leaves_every_row_up_to_its_last_flush() {
+    let name = instance("killed-launcher");
+    let dir = scratch("nothing-lost-kill");
+    let out = dir.join("run");
+    let mut command = Command::new(bin("afsmc"));
+    command
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--duration",
+            "60",
+            "--instance",
+            &name,
+        ])
+        .arg("--out")
+        .arg(&out)
+        .env("NO_COLOR", "1")
+        .stdout(std::fs::File::create(dir.join("afsmc.out")).unwrap())
+        .stderr(std::fs::File::create(dir.join("afsmc.err")).unwrap());
+    let guard = Guard::spawn(command, &name);
+    // Kill at t = 30 s of the run (as the rows on disk say, not the wall clock: the
+    // machine may be slow to start).
+    let csv = out.join("telemetry.csv");
+    let start = Instant::now();
+    loop {
+        let lines = std::fs::read(&csv)
+            .map(|b| b.iter().filter(|c| **c == b'\n').count())
+            .unwrap_or(0);
+        if lines > 30_001 {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(600),
+            "the run did not reach 30 s within 10 minutes"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    guard.signal(libc::SIGKILL);
+    std::thread::sleep(Duration::from_millis(200));
+    drop(guard); // ends the orphaned controller and plant too (the process group)
+
+    let rows = whole_rows(&csv);
+    assert!(
+        rows.len() >= 29_000,
+        "telemetry.csv has {} whole rows; at least 29,000 expected at t = 30 s",
+        rows.len()
+    );
+    assert_eq!(rows[0], 0);
+
+    let (messages, cut) = mcap_messages(&out.join("recording.mcap"));
+    assert!(cut, "a killed run's recording has no footer");
+    for topic in ["/afsmc/state", "/afsmc/control", "/afsmc/telemetry"] {
+        let ks = per_topic(&messages, topic);
+        assert!(
+            ks.len() >= 29_000,
+            "{topic}: {} messages read back; at least 29,000 expected",
+            ks.len()
+        );
+        // The recording holds the same ticks as the CSV, in order, up to its last chunk.
+        let n = ks.len().min(rows.len());
+        assert_eq!(
+            ks[..n],
+            rows[..n],
+            "{topic}: the same ticks as telemetry.csv"
+        );
+    }
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
+            .expect("report.json is whole JSON");
+    assert_eq!(report["schema"], "afsmc-report/2");
+    assert_eq!(
+        report["complete"], false,
+        "a killed run's report is incomplete"
+    );
+    assert!(report["recorded_ticks"].as_u64().unwrap() > 0);
+    assert!(!out.join("report.md").exists());
+}
+
+/// A tmpfs of `size` mounted for one test, unmounted when dropped.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(dir: PathBuf, size: &str) -> Self {
+        std::fs::create_dir_all(&dir).unwrap();
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .status();
+        match status {
+            Ok(s) if s.success() => Tmpfs(dir),
+            other => panic!(
+                "the full-disk test mounts a small tmpfs and needs root (or CAP_SYS_ADMIN): \
+                 `mount -t tmpfs -o size={size} tmpfs {}` gave {other:?}",
+                dir.display()
+            ),
+        }
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_run_clearly_and_leaves_valid_files() {
+    let dir = scratch("nothing-lost-full-disk");
+    let disk = Tmpfs::mount(dir.join("disk"), "3m");
+    let out = disk.0.join("run");
+    // 60 s in process: about 15 MB of CSV and 11 MB of MCAP, on a 3 MB disk.
+    let output = Command::new(bin("afsmc"))
+        .args(["run", "--mode", "inprocess", "--duration", "60", "--out"])
+        .arg(&out)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "stderr: {stderr}");
+    assert!(
+        stderr.contains("No space left on device")
+            && stderr.contains("the run stopped because its files could not be written"),
+        "the message says the disk is full: {stderr}"
+    );
+
+    let rows = whole_rows(&out.join("telemetry.csv"));
+    let csv = std::fs::read(out.join("telemetry.csv")).unwrap();
+    assert_eq!(
+        csv.last(),
+        Some(&b'\n'),
+        "telemetry.csv ends with a whole line"
+    );
+    assert!(rows.len() < 60_001, "the disk filled before the end");
+
+    let (messages, _) = mcap_messages(&out.join("recording.mcap"));
+    let ks = per_topic(&messages, "/afsmc/state");
+    assert!(
+        ks.iter().enumerate().all(|(i, k)| *k == i as u64),
+        "the recording reads back tick by tick up to where it ends"
+    );
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
+            .expect("report.json is whole JSON");
+    assert_eq!(report["complete"], false);
+    for entry in std::fs::read_dir(&out).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        assert!(!name.ends_with(".tmp"), "no temporary file left: {name}");
+        if name.ends_with(".png") {
+            let png = std::fs::read(&path).unwrap();
+            assert!(
+                png.len() > 12 && &png[png.len() - 8..png.len() - 4] == b"IEND",
+                "{name} is a whole PNG"
+            );
+        }
+    }
+    drop(disk);
+}
