@@ -229,3 +229,174 @@ fn a_full_disk_stops_the_run_clearly_and_leaves_valid_files() {
     }
     drop(disk);
 }
+
+fn afsmc_in(cwd: &Path, args: &[&str]) -> (Option<i32>, String) {
+    let output = Command::new(bin("afsmc"))
+        .current_dir(cwd)
+        .args(args)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout).to_string()
+            + &String::from_utf8_lossy(&output.stderr),
+    )
+}
+
+fn report_of(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn default_folders_are_unique_and_an_explicit_one_is_never_overwritten() {
+    let cwd = scratch("nothing-lost-folders");
+    let mut written = Vec::new();
+    for c in ["afsmc", "smc", "smc-boundary", "afsmc"] {
+        let (code, text) = afsmc_in(
+            &cwd,
+            &[
+                "run",
+                "--mode",
+                "inprocess",
+                "--duration",
+                "0.3",
+                "--controller",
+                c,
+            ],
+        );
+        assert_eq!(code, Some(0), "{text}");
+        let line = text.lines().find(|l| l.contains("written to")).unwrap();
+        let dir = line.trim().trim_start_matches("written to ").to_string();
+        assert!(
+            dir.contains(&format!("-{c}-inprocess")),
+            "{dir} names the controller"
+        );
+        assert_eq!(report_of(&cwd.join(&dir))["controller"], c);
+        written.push(dir);
+    }
+    let mut unique = written.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), 4, "four runs, four folders: {written:?}");
+
+    // An explicit --out that holds a run: refused (exit 2, says --force), untouched.
+    let (code, _) = afsmc_in(
+        &cwd,
+        &[
+            "run",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "0.3",
+            "--out",
+            "o",
+        ],
+    );
+    assert_eq!(code, Some(0));
+    let before = std::fs::read(cwd.join("o/telemetry.csv")).unwrap();
+    let (code, text) = afsmc_in(
+        &cwd,
+        &[
+            "run",
+            "--mode",
+            "inprocess",
+            "--duration",
+            "0.2",
+            "--out",
+            "o",
+        ],
+    );
+    assert_eq!(code, Some(2), "{text}");
+    assert!(
+        text.contains("already holds a run") && text.contains("--force"),
+        "{text}"
+    );
+    assert_eq!(std::fs::read(cwd.join("o/telemetry.csv")).unwrap(), before);
+    // --force removes the old files first: no lockstep log is left beside an in-process run.
+    let (code, text) = afsmc_in(
+        &cwd,
+        &[
+            "run",
+            "--mode",
+            "inprocess",
+            "--duration",
+            "0.2",
+            "--out",
+            "o",
+            "--force",
+        ],
+    );
+    assert_eq!(code, Some(0), "{text}");
+    assert!(!cwd.join("o/controller.log").exists());
+    assert!(!cwd.join("o/theta.checkpoint").exists());
+    assert_eq!(report_of(&cwd.join("o"))["mode"], "inprocess");
+    let md = std::fs::read_to_string(cwd.join("o/report.md")).unwrap();
+    assert!(
+        !md.contains("controller.log"),
+        "an in-process report links no daemon log"
+    );
+
+    // A bad --out: exit 2.
+    std::fs::write(cwd.join("a-file"), "x").unwrap();
+    let (code, text) = afsmc_in(
+        &cwd,
+        &[
+            "run",
+            "--mode",
+            "inprocess",
+            "--duration",
+            "0.2",
+            "--out",
+            "a-file",
+        ],
+    );
+    assert_eq!(code, Some(2), "{text}");
+}
+
+#[test]
+fn theta_resumes_from_a_checkpoint_only_when_asked_and_the_report_says_from_which() {
+    let cwd = scratch("nothing-lost-theta");
+    let name = instance("theta-resume");
+    let lockstep = |out: &str, extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            "--mode",
+            "lockstep",
+            "--duration",
+            "10",
+            "--instance",
+            &name,
+            "--out",
+            out,
+        ];
+        args.extend_from_slice(extra);
+        let (code, text) = afsmc_in(&cwd, &args);
+        assert_eq!(code, Some(0), "{text}");
+        report_of(&cwd.join(out))
+    };
+    let first = lockstep("a", &[]);
+    assert_eq!(first["theta_resumed_from"], serde_json::Value::Null);
+    let first_csv = std::fs::read(cwd.join("a/telemetry.csv")).unwrap();
+    // The same instance and folder again (--force): θ starts from the profile, not from
+    // the checkpoint the first run left there.
+    let again = lockstep("a", &["--force"]);
+    assert_eq!(again["theta_resumed_from"], serde_json::Value::Null);
+    assert_eq!(again["tracking"]["itse_10s"], first["tracking"]["itse_10s"]);
+    assert_eq!(
+        std::fs::read(cwd.join("a/telemetry.csv")).unwrap(),
+        first_csv,
+        "the same run again, bit for bit"
+    );
+    // Asked: from the first run's checkpoint, and the report names it.
+    std::fs::copy(cwd.join("a/theta.checkpoint"), cwd.join("saved.checkpoint")).unwrap();
+    let resumed = lockstep("b", &["--resume-theta", "saved.checkpoint"]);
+    let from = resumed["theta_resumed_from"].as_str().unwrap();
+    assert!(from.ends_with("saved.checkpoint"), "{from}");
+    assert_ne!(
+        resumed["tracking"]["itse_10s"],
+        first["tracking"]["itse_10s"]
+    );
+    let md = std::fs::read_to_string(cwd.join("b/report.md")).unwrap();
+    assert!(md.contains("**resumed** from the checkpoint") && md.contains("saved.checkpoint"));
+}

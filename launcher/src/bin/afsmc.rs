@@ -145,9 +145,19 @@ struct RunArgs {
     /// Default: a fresh name per run.
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Output folder. Default: runs/<UTC timestamp>-<profile>-<mode>/.
+    /// Output folder. Default: runs/<UTC timestamp>-<profile>-<controller>-<mode>/, with
+    /// -2, -3, … added when that name is taken. A folder that already holds a run is
+    /// refused unless --force.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Let --out name a folder that holds a run: its run files are removed first.
+    #[arg(long)]
+    force: bool,
+    /// Start θ from this checkpoint (a theta.checkpoint of an earlier lockstep or realtime
+    /// run) instead of the profile's; report.json and report.md name it. Without this
+    /// flag a run never resumes from an earlier run.
+    #[arg(long, value_name = "FILE")]
+    resume_theta: Option<PathBuf>,
     /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
     #[arg(long, value_name = "LEVEL")]
     log_level: Option<String>,
@@ -210,9 +220,13 @@ struct SoakArgs {
     /// Instance name. Default: a fresh name.
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Output folder for soak.json and soak.md. Default: runs/<UTC timestamp>-soak/.
+    /// Output folder for soak.json and soak.md. Default: runs/<UTC timestamp>-soak/ (with
+    /// -2, -3, … when taken). A folder that already holds a run is refused unless --force.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Let --out name a folder that holds a run: its run files are removed first.
+    #[arg(long)]
+    force: bool,
     /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
     #[arg(long, value_name = "LEVEL")]
     log_level: Option<String>,
@@ -321,10 +335,119 @@ fn default_out_dir(config: &Config) -> PathBuf {
         .filter(|c| *c != '-' && *c != ':')
         .collect();
     PathBuf::from("runs").join(format!(
-        "{stamp}-{}-{}",
+        "{stamp}-{}-{}-{}",
         config.profile,
+        config.controller.kind.name(),
         config.run.mode.name()
     ))
+}
+
+/// The files a run (or a soak) writes into its folder: what `--force` removes.
+const RUN_FILES: &[&str] = &[
+    "config.toml",
+    "report.json",
+    "report.json.tmp",
+    "report.md",
+    "report.md.tmp",
+    "telemetry.csv",
+    "recording.mcap",
+    "theta.checkpoint",
+    "controller.log",
+    "plant.log",
+    "bridge.log",
+    "tracking.png",
+    "control.png",
+    "estimates.png",
+    "sliding.png",
+    "soak.json",
+    "soak.md",
+    "lateness-histogram.png",
+    "lateness-per-minute.png",
+];
+
+/// The files of `RUN_FILES` in `dir`.
+fn run_files_in(dir: &Path) -> Vec<String> {
+    RUN_FILES
+        .iter()
+        .filter(|f| dir.join(f).exists())
+        .map(|f| f.to_string())
+        .collect()
+}
+
+/// A fresh folder: `base`, else `base-2`, `base-3`, … (created here, so two runs started
+/// at once never share one).
+fn create_unique_dir(base: &Path) -> anyhow::Result<PathBuf> {
+    if let Some(parent) = base.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| {
+            usage(format!(
+                "cannot create the output folder {}: {e}",
+                parent.display()
+            ))
+        })?;
+    }
+    for n in 1..10_000 {
+        let candidate = if n == 1 {
+            base.to_path_buf()
+        } else {
+            let mut name = base.as_os_str().to_owned();
+            name.push(format!("-{n}"));
+            PathBuf::from(name)
+        };
+        match std::fs::create_dir(&candidate) {
+            Ok(()) => return Ok(candidate),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(usage(format!(
+                    "cannot create the output folder {}: {e}",
+                    candidate.display()
+                )))
+            }
+        }
+    }
+    Err(usage(format!(
+        "no free output folder name from {} to {}-9999",
+        base.display(),
+        base.display()
+    )))
+}
+
+/// An explicit `--out`: created if needed; refused if it holds a run, unless `force`,
+/// which removes that run's files first.
+fn claim_out_dir(out: &Path, force: bool) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        return Err(usage(format!(
+            "--out {}: this is a file, not a folder; name a folder (it is created if needed)",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).map_err(|e| {
+        usage(format!(
+            "--out {}: cannot create the output folder: {e}",
+            out.display()
+        ))
+    })?;
+    let old = run_files_in(out);
+    if old.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        return Err(usage(format!(
+            "--out {} already holds a run ({}); choose another folder, leave --out out for a \
+             fresh one, or add --force to remove those files first",
+            out.display(),
+            old.join(", ")
+        )));
+    }
+    for f in &old {
+        std::fs::remove_file(out.join(f))
+            .with_context(|| format!("--force: cannot remove {}", out.join(f).display()))?;
+    }
+    tracing::info!(
+        "--force: removed the earlier run's files from {}: {}",
+        out.display(),
+        old.join(", ")
+    );
+    Ok(())
 }
 
 /// SIGINT and SIGTERM raise `stop`; which one came decides the exit code.
@@ -362,6 +485,7 @@ fn prepare_run(
     mut config: Config,
     instance: Option<&String>,
     out: Option<PathBuf>,
+    force: bool,
     default_out: impl FnOnce(&Config) -> PathBuf,
 ) -> anyhow::Result<(Config, String, PathBuf)> {
     let instance = match instance {
@@ -371,7 +495,13 @@ fn prepare_run(
         }
         None => launcher::fresh_instance(),
     };
-    let out = out.unwrap_or_else(|| default_out(&config));
+    let out = match out {
+        Some(out) => {
+            claim_out_dir(&out, force)?;
+            out
+        }
+        None => create_unique_dir(&default_out(&config))?,
+    };
     if config.run.mode != Mode::Inprocess && config.controller.checkpoint_file.is_empty() {
         // A restarted controller finds what the one before it learned.
         config.controller.checkpoint_file = std::path::absolute(out.join("theta.checkpoint"))
@@ -379,21 +509,84 @@ fn prepare_run(
             .display()
             .to_string();
     }
-    std::fs::create_dir_all(&out)
-        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
     std::fs::write(out.join("config.toml"), config.to_toml())
         .with_context(|| format!("cannot write {}", out.join("config.toml").display()))?;
     Ok((config, instance, out))
 }
 
+/// `--resume-theta FILE`: the checkpoint copied to where this run's controller reads
+/// it, made this instance's; without the flag, the checkpoint file named by the
+/// configuration, if it is there for this instance (a configuration that asks for it).
+/// Returns the file θ resumes from, for the report.
+fn resume_theta(
+    config: &Config,
+    instance: &str,
+    from: Option<&Path>,
+) -> anyhow::Result<Option<String>> {
+    let target = PathBuf::from(&config.controller.checkpoint_file);
+    let Some(from) = from else {
+        let resumes = config.controller.resume_from_checkpoint
+            && std::fs::read_to_string(&target)
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .is_some_and(|v| v["instance"] == instance);
+        return Ok(resumes.then(|| target.display().to_string()));
+    };
+    if config.controller.kind != ControllerKind::Afsmc {
+        return Err(usage(
+            "--resume-theta: only the AFSMC adapts θ; leave it out for smc and smc-boundary",
+        ));
+    }
+    if !config.controller.resume_from_checkpoint {
+        return Err(usage(
+            "--resume-theta: the configuration sets controller.resume-from-checkpoint = false; \
+             set it to true (or leave it out) to resume",
+        ));
+    }
+    let text = std::fs::read_to_string(from).map_err(|e| {
+        usage(format!(
+            "--resume-theta {}: cannot read it: {e}",
+            from.display()
+        ))
+    })?;
+    let mut checkpoint: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        usage(format!(
+            "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
+             realtime run): {e}",
+            from.display()
+        ))
+    })?;
+    if checkpoint.get("theta_f").is_none() || checkpoint.get("instance").is_none() {
+        return Err(usage(format!(
+            "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
+             realtime run): it has no theta_f or instance",
+            from.display()
+        )));
+    }
+    checkpoint["instance"] = serde_json::Value::String(instance.to_string());
+    std::fs::write(&target, serde_json::to_string_pretty(&checkpoint)? + "\n")
+        .with_context(|| format!("cannot write {}", target.display()))?;
+    let from = std::path::absolute(from).unwrap_or_else(|_| from.to_path_buf());
+    tracing::info!("θ resumes from the checkpoint {}", from.display());
+    Ok(Some(from.display().to_string()))
+}
+
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let config = run_config(&args)?;
+    if args.resume_theta.is_some() && config.run.mode == Mode::Inprocess {
+        return Err(usage(
+            "--resume-theta: θ checkpoints are kept by the controller daemon; use --mode \
+             lockstep or realtime to resume from one",
+        ));
+    }
     let (config, instance, out) = prepare_run(
         config,
         args.instance.as_ref(),
         args.out.clone(),
+        args.force,
         default_out_dir,
     )?;
+    let theta_resumed_from = resume_theta(&config, &instance, args.resume_theta.as_deref())?;
     let signals = Signals::install()?;
     let stop = Arc::clone(&signals.stop);
 
@@ -410,7 +603,6 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let start_unix_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64);
-    let theta_resumed_from = None;
     let sink = RunSink::create(&out, &config, start_unix_ns, theta_resumed_from.clone())
         .with_context(|| format!("cannot start writing the run into {}", out.display()))?;
     let (sink, timing, faults, fallen_at, interrupted, failure) =
@@ -509,8 +701,12 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     config.run.duration_s = afsmc_common::time::parse_duration_s(&args.duration)
         .map_err(|e| usage(format!("--duration: {e}")))?;
     config.validate().map_err(usage)?;
-    let (config, instance, out) =
-        prepare_run(config, args.instance.as_ref(), args.out.clone(), |c| {
+    let (config, instance, out) = prepare_run(
+        config,
+        args.instance.as_ref(),
+        args.out.clone(),
+        args.force,
+        |c| {
             default_out_dir(c).with_file_name(format!(
                 "{}-soak",
                 default_out_dir(c)
@@ -521,7 +717,8 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
                     .next()
                     .unwrap_or("run")
             ))
-        })?;
+        },
+    )?;
     let signals = Signals::install()?;
     tracing::info!(duration_s = config.run.duration_s, load_threads = args.load, instance = %instance, out = %out.display(), "soak running");
     let options = launcher::LaunchOptions {
