@@ -23,7 +23,7 @@
 //! let (instance, epoch) = ("demo", 42);
 //! let stop = AtomicBool::new(false); // raised by SIGINT / SIGTERM (e.g. signal-hook)
 //! let mut port = PlantPort::open(instance, period_ns, epoch)?;
-//! port.wait_for_peers(Duration::from_millis(startup_timeout_ms), &stop)?;
+//! port.wait_for_peers(Duration::from_millis(startup_timeout_ms), true, &stop)?;
 //! let mut last_u = 0.0; // the fallback: hold the last u applied
 //! let ticks = tick_count(duration_s, period_ns);
 //! let mut misses = 0;
@@ -121,14 +121,19 @@ pub struct Peers {
 impl Peers {
     /// What is still missing, in words; empty when everyone is there.
     pub fn missing(&self) -> Vec<&'static str> {
+        self.missing_of(true)
+    }
+
+    /// What is still missing, the telemetry subscriber only if `telemetry` asks for it.
+    pub fn missing_of(&self, telemetry: bool) -> Vec<&'static str> {
         let mut m = Vec::new();
         if !self.state_subscriber || !self.state_listener || !self.control_publisher {
             m.push(
                 "the controller (a subscriber and listener on the state, a publisher of controls)",
             );
         }
-        if !self.telemetry_subscriber {
-            m.push("the launcher's telemetry subscriber");
+        if telemetry && !self.telemetry_subscriber {
+            m.push("the launcher's telemetry subscriber (timing.wait-for-telemetry-subscriber)");
         }
         m
     }
@@ -259,13 +264,18 @@ impl PlantPort {
         }
     }
 
-    /// Waits until the controller and the telemetry subscriber are connected (the
-    /// start-up handshake), polling every millisecond, at most `timeout`.
-    pub fn wait_for_peers(&self, timeout: Duration, stop: &AtomicBool) -> Result<(), StartupError> {
+    /// Waits until the controller (and, with `telemetry`, a telemetry subscriber) is
+    /// connected (the start-up handshake), polling every millisecond, at most `timeout`.
+    pub fn wait_for_peers(
+        &self,
+        timeout: Duration,
+        telemetry: bool,
+        stop: &AtomicBool,
+    ) -> Result<(), StartupError> {
         let start = iox::monotonic_ns();
         loop {
             let peers = self.peers();
-            if peers.missing().is_empty() {
+            if peers.missing_of(telemetry).is_empty() {
                 return Ok(());
             }
             if stop.load(Ordering::Relaxed) {
@@ -275,7 +285,7 @@ impl PlantPort {
             if waited >= timeout.as_nanos() as u64 {
                 return Err(StartupError::PeersMissing {
                     waited_ms: waited / 1_000_000,
-                    missing: peers.missing(),
+                    missing: peers.missing_of(telemetry),
                 });
             }
             std::thread::sleep(Duration::from_millis(1));

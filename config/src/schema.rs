@@ -147,6 +147,11 @@ pub struct TimingConfig {
     pub missed_tick_policy: MissedTickPolicy,
     pub startup_timeout_ms: u64,
     pub lockstep_timeout_ms: u64,
+    /// The plant waits at start-up for a subscriber of its telemetry (the launcher's)
+    /// besides the controller. Off for services started by hand (`afsmc watch` can
+    /// attach at any time); `afsmc run` sets it in the configuration it writes, so that
+    /// its recording starts at tick 0.
+    pub wait_for_telemetry_subscriber: bool,
 }
 
 impl Default for TimingConfig {
@@ -160,6 +165,7 @@ impl Default for TimingConfig {
             missed_tick_policy: MissedTickPolicy::Skip,
             startup_timeout_ms: 10_000,
             lockstep_timeout_ms: 10_000,
+            wait_for_telemetry_subscriber: false,
         }
     }
 }

@@ -108,7 +108,11 @@ fn a_killed_launcher_leaves_every_row_up_to_its_last_flush() {
     }
     guard.signal(libc::SIGKILL);
     std::thread::sleep(Duration::from_millis(200));
-    drop(guard); // ends the orphaned controller and plant too (the process group)
+    // The orphaned controller and plant are in the launcher's process group: end them
+    // (the guard does not, its own child being gone already).
+    // SAFETY: kill(2) on the process group this test started.
+    unsafe { libc::kill(-(guard.pid() as i32), libc::SIGKILL) };
+    drop(guard);
 
     let rows = whole_rows(&csv);
     assert!(

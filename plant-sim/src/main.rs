@@ -113,6 +113,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
     );
     port.wait_for_peers(
         Duration::from_millis(config.timing.startup_timeout_ms),
+        config.timing.wait_for_telemetry_subscriber,
         &stop,
     )?;
 

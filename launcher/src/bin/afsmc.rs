@@ -502,6 +502,11 @@ fn prepare_run(
         }
         None => create_unique_dir(&default_out(&config))?,
     };
+    if config.run.mode != Mode::Inprocess {
+        // The plant waits for the launcher's telemetry subscriber, so the run's recording
+        // starts at tick 0 (services started by hand do not wait).
+        config.timing.wait_for_telemetry_subscriber = true;
+    }
     if config.run.mode != Mode::Inprocess && config.controller.checkpoint_file.is_empty() {
         // A restarted controller finds what the one before it learned.
         config.controller.checkpoint_file = std::path::absolute(out.join("theta.checkpoint"))
