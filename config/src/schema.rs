@@ -175,6 +175,11 @@ pub struct TimingConfig {
     pub lockstep_timeout_ms: u64,
     /// Exchanges before tick 0 that are not ticks (docs/wire.md §5.1); 0 for none.
     pub warmup_exchanges: u32,
+    /// The plant waits at start-up for a subscriber of its telemetry (the launcher's)
+    /// besides the controller. Off for services started by hand (`afsmc watch` can
+    /// attach at any time); `afsmc run` sets it in the configuration it writes, so that
+    /// its recording starts at tick 0.
+    pub wait_for_telemetry_subscriber: bool,
 }
 
 impl Default for TimingConfig {
@@ -189,6 +194,7 @@ impl Default for TimingConfig {
             startup_timeout_ms: 10_000,
             lockstep_timeout_ms: 10_000,
             warmup_exchanges: 20,
+            wait_for_telemetry_subscriber: false,
         }
     }
 }

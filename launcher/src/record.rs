@@ -367,6 +367,10 @@ impl Ending {
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub schema: &'static str,
+    /// False while the run goes (the file is rewritten every few seconds) and when the
+    /// run's files could not be written whole; true once the run has ended and every
+    /// file is written.
+    pub complete: bool,
     pub version: &'static str,
     pub wire_version: u32,
     pub seed: u64,
@@ -378,6 +382,11 @@ pub struct Report {
     pub duration_s: f64,
     /// The ticks that ran (rows of telemetry.csv, every plant epoch).
     pub ticks: u64,
+    /// Rows written to telemetry.csv (one per tick joined).
+    pub recorded_ticks: u64,
+    /// The wall clock of the run's start, ns since the UNIX epoch (recording.mcap's log
+    /// times are this plus t).
+    pub start_unix_ns: u64,
     /// The ticks the configuration asked for: k = 0..N, N + 1 of them.
     pub configured_ticks: u64,
     /// completed, signal, fallen, child-death or stall.
@@ -386,6 +395,13 @@ pub struct Report {
     pub ended_detail: String,
     /// True whenever the run did not complete, whatever the cause.
     pub interrupted: bool,
+    /// The checkpoint θ was restored from at the start, if any (`--resume-theta`).
+    pub theta_resumed_from: Option<String>,
+    /// Why the run's files stopped being written (a full disk), if they did.
+    pub recording_failure: Option<String>,
+    /// How `tracking.u_power_share_above_50hz` was computed: "fft" (one FFT over every
+    /// sample after 2 s) or "welch-65536" (a run longer than about 133 s at 1 kHz).
+    pub power_share_method: &'static str,
     pub tracking: TrackingMetrics,
     pub timing: Timing,
     pub faults: Faults,
@@ -401,7 +417,26 @@ impl Report {
         faults: Faults,
         interrupted: bool,
     ) -> Self {
-        let tracking = tracking_metrics(config, rows);
+        let mut report = Self::from_tracking(
+            config,
+            tracking_metrics(config, rows),
+            timing,
+            faults,
+            interrupted,
+        );
+        report.recorded_ticks = rows.len() as u64;
+        report.ticks = rows.len() as u64;
+        report
+    }
+
+    /// Assembles the report of a run from its metrics (computed as the run went).
+    pub fn from_tracking(
+        config: &Config,
+        tracking: TrackingMetrics,
+        timing: Timing,
+        faults: Faults,
+        interrupted: bool,
+    ) -> Self {
         let ending = if interrupted {
             Ending::Signal
         } else {
@@ -409,6 +444,12 @@ impl Report {
         };
         Report {
             schema: REPORT_SCHEMA,
+            complete: true,
+            recorded_ticks: 0,
+            start_unix_ns: 0,
+            theta_resumed_from: None,
+            recording_failure: None,
+            power_share_method: "fft",
             version: env!("CARGO_PKG_VERSION"),
             wire_version: afsmc_common::wire::WIRE_VERSION,
             seed: config.run.seed,
@@ -418,7 +459,8 @@ impl Report {
             controller: config.controller.kind.name(),
             period_ns: config.timing.period_ns,
             duration_s: config.run.duration_s,
-            ticks: rows.len() as u64,
+            // The ticks that ran: set from the rows by whoever has them.
+            ticks: 0,
             configured_ticks: config.ticks() + 1,
             ended_by: ending.name(),
             ended_detail: ending.detail(config.timing.period_ns),
@@ -438,10 +480,10 @@ impl Report {
         self
     }
 
-    /// Writes it as pretty JSON.
+    /// Writes it as pretty JSON, whole or not at all (a temporary file renamed).
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(path, text + "\n")
+        crate::stream::write_atomically(path, (text + "\n").as_bytes())
     }
 }
 
@@ -494,10 +536,10 @@ pub fn summary(report: &Report) -> String {
         report.ticks,
         report.configured_ticks,
         report.period_ns as f64 / 1e6,
-        if report.interrupted {
-            format!(" · ENDED EARLY: {}", report.ended_detail)
-        } else {
-            String::new()
+        match (report.interrupted, report.complete) {
+            (true, _) => format!(" · ENDED EARLY: {}", report.ended_detail),
+            (false, false) => " · INCOMPLETE (the run's files could not be written whole)".into(),
+            _ => String::new(),
         }
     );
     let _ = writeln!(s, "  {:<34} {:>14} {:>14}", "tracking", "0-10 s", "0-20 s");

@@ -7,8 +7,10 @@ use std::sync::Arc;
 
 use afsmc_common::wire::check_instance_name;
 use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, Scenario};
-use afsmc_launcher::record::{summary, write_telemetry_csv, Ending, Report, Timing};
-use afsmc_launcher::{launcher, run_inprocess, soak as soak_report_mod, tune};
+use afsmc_launcher::inprocess::run_inprocess_streaming;
+use afsmc_launcher::record::{summary, Ending, Report, Timing};
+use afsmc_launcher::stream::RunSink;
+use afsmc_launcher::{launcher, soak as soak_report_mod, tune};
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
@@ -148,9 +150,19 @@ struct RunArgs {
     /// Default: a fresh name per run.
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Output folder. Default: runs/<UTC timestamp>-<profile>-<mode>/.
+    /// Output folder. Default: runs/<UTC timestamp>-<profile>-<controller>-<mode>/, with
+    /// -2, -3, … added when that name is taken. A folder that already holds a run is
+    /// refused unless --force.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Let --out name a folder that holds a run: its run files are removed first.
+    #[arg(long)]
+    force: bool,
+    /// Start θ from this checkpoint (a theta.checkpoint of an earlier lockstep or realtime
+    /// run) instead of the profile's; report.json and report.md name it. Without this
+    /// flag a run never resumes from an earlier run.
+    #[arg(long, value_name = "FILE")]
+    resume_theta: Option<PathBuf>,
     /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
     #[arg(long, value_name = "LEVEL")]
     log_level: Option<String>,
@@ -229,9 +241,13 @@ struct SoakArgs {
     /// Instance name. Default: a fresh name.
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Output folder for soak.json and soak.md. Default: runs/<UTC timestamp>-soak/.
+    /// Output folder for soak.json and soak.md. Default: runs/<UTC timestamp>-soak/ (with
+    /// -2, -3, … when taken). A folder that already holds a run is refused unless --force.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Let --out name a folder that holds a run: its run files are removed first.
+    #[arg(long)]
+    force: bool,
     /// Log level: error, warn, info, debug, trace. Default: RUST_LOG, else info.
     #[arg(long, value_name = "LEVEL")]
     log_level: Option<String>,
@@ -343,10 +359,119 @@ fn default_out_dir(config: &Config) -> PathBuf {
         .filter(|c| *c != '-' && *c != ':')
         .collect();
     PathBuf::from("runs").join(format!(
-        "{stamp}-{}-{}",
+        "{stamp}-{}-{}-{}",
         config.profile,
+        config.controller.kind.name(),
         config.run.mode.name()
     ))
+}
+
+/// The files a run (or a soak) writes into its folder: what `--force` removes.
+const RUN_FILES: &[&str] = &[
+    "config.toml",
+    "report.json",
+    "report.json.tmp",
+    "report.md",
+    "report.md.tmp",
+    "telemetry.csv",
+    "recording.mcap",
+    "theta.checkpoint",
+    "controller.log",
+    "plant.log",
+    "bridge.log",
+    "tracking.png",
+    "control.png",
+    "estimates.png",
+    "sliding.png",
+    "soak.json",
+    "soak.md",
+    "lateness-histogram.png",
+    "lateness-per-minute.png",
+];
+
+/// The files of `RUN_FILES` in `dir`.
+fn run_files_in(dir: &Path) -> Vec<String> {
+    RUN_FILES
+        .iter()
+        .filter(|f| dir.join(f).exists())
+        .map(|f| f.to_string())
+        .collect()
+}
+
+/// A fresh folder: `base`, else `base-2`, `base-3`, … (created here, so two runs started
+/// at once never share one).
+fn create_unique_dir(base: &Path) -> anyhow::Result<PathBuf> {
+    if let Some(parent) = base.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| {
+            usage(format!(
+                "cannot create the output folder {}: {e}",
+                parent.display()
+            ))
+        })?;
+    }
+    for n in 1..10_000 {
+        let candidate = if n == 1 {
+            base.to_path_buf()
+        } else {
+            let mut name = base.as_os_str().to_owned();
+            name.push(format!("-{n}"));
+            PathBuf::from(name)
+        };
+        match std::fs::create_dir(&candidate) {
+            Ok(()) => return Ok(candidate),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => {
+                return Err(usage(format!(
+                    "cannot create the output folder {}: {e}",
+                    candidate.display()
+                )))
+            }
+        }
+    }
+    Err(usage(format!(
+        "no free output folder name from {} to {}-9999",
+        base.display(),
+        base.display()
+    )))
+}
+
+/// An explicit `--out`: created if needed; refused if it holds a run, unless `force`,
+/// which removes that run's files first.
+fn claim_out_dir(out: &Path, force: bool) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        return Err(usage(format!(
+            "--out {}: this is a file, not a folder; name a folder (it is created if needed)",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).map_err(|e| {
+        usage(format!(
+            "--out {}: cannot create the output folder: {e}",
+            out.display()
+        ))
+    })?;
+    let old = run_files_in(out);
+    if old.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        return Err(usage(format!(
+            "--out {} already holds a run ({}); choose another folder, leave --out out for a \
+             fresh one, or add --force to remove those files first",
+            out.display(),
+            old.join(", ")
+        )));
+    }
+    for f in &old {
+        std::fs::remove_file(out.join(f))
+            .with_context(|| format!("--force: cannot remove {}", out.join(f).display()))?;
+    }
+    tracing::info!(
+        "--force: removed the earlier run's files from {}: {}",
+        out.display(),
+        old.join(", ")
+    );
+    Ok(())
 }
 
 /// SIGINT and SIGTERM raise `stop`; which one came decides the exit code.
@@ -384,6 +509,7 @@ fn prepare_run(
     mut config: Config,
     instance: Option<&String>,
     out: Option<PathBuf>,
+    force: bool,
     default_out: impl FnOnce(&Config) -> PathBuf,
 ) -> anyhow::Result<(Config, String, PathBuf)> {
     let instance = match instance {
@@ -393,7 +519,18 @@ fn prepare_run(
         }
         None => launcher::fresh_instance(),
     };
-    let out = out.unwrap_or_else(|| default_out(&config));
+    let out = match out {
+        Some(out) => {
+            claim_out_dir(&out, force)?;
+            out
+        }
+        None => create_unique_dir(&default_out(&config))?,
+    };
+    if config.run.mode != Mode::Inprocess {
+        // The plant waits for the launcher's telemetry subscriber, so the run's recording
+        // starts at tick 0 (services started by hand do not wait).
+        config.timing.wait_for_telemetry_subscriber = true;
+    }
     if config.run.mode != Mode::Inprocess && config.controller.checkpoint_file.is_empty() {
         // A restarted controller finds what the one before it learned.
         config.controller.checkpoint_file = std::path::absolute(out.join("theta.checkpoint"))
@@ -401,21 +538,84 @@ fn prepare_run(
             .display()
             .to_string();
     }
-    std::fs::create_dir_all(&out)
-        .with_context(|| format!("cannot create the output folder {}", out.display()))?;
     std::fs::write(out.join("config.toml"), config.to_toml())
         .with_context(|| format!("cannot write {}", out.join("config.toml").display()))?;
     Ok((config, instance, out))
 }
 
+/// `--resume-theta FILE`: the checkpoint copied to where this run's controller reads
+/// it, made this instance's; without the flag, the checkpoint file named by the
+/// configuration, if it is there for this instance (a configuration that asks for it).
+/// Returns the file θ resumes from, for the report.
+fn resume_theta(
+    config: &Config,
+    instance: &str,
+    from: Option<&Path>,
+) -> anyhow::Result<Option<String>> {
+    let target = PathBuf::from(&config.controller.checkpoint_file);
+    let Some(from) = from else {
+        let resumes = config.controller.resume_from_checkpoint
+            && std::fs::read_to_string(&target)
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .is_some_and(|v| v["instance"] == instance);
+        return Ok(resumes.then(|| target.display().to_string()));
+    };
+    if config.controller.kind != ControllerKind::Afsmc {
+        return Err(usage(
+            "--resume-theta: only the AFSMC adapts θ; leave it out for smc and smc-boundary",
+        ));
+    }
+    if !config.controller.resume_from_checkpoint {
+        return Err(usage(
+            "--resume-theta: the configuration sets controller.resume-from-checkpoint = false; \
+             set it to true (or leave it out) to resume",
+        ));
+    }
+    let text = std::fs::read_to_string(from).map_err(|e| {
+        usage(format!(
+            "--resume-theta {}: cannot read it: {e}",
+            from.display()
+        ))
+    })?;
+    let mut checkpoint: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        usage(format!(
+            "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
+             realtime run): {e}",
+            from.display()
+        ))
+    })?;
+    if checkpoint.get("theta_f").is_none() || checkpoint.get("instance").is_none() {
+        return Err(usage(format!(
+            "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
+             realtime run): it has no theta_f or instance",
+            from.display()
+        )));
+    }
+    checkpoint["instance"] = serde_json::Value::String(instance.to_string());
+    std::fs::write(&target, serde_json::to_string_pretty(&checkpoint)? + "\n")
+        .with_context(|| format!("cannot write {}", target.display()))?;
+    let from = std::path::absolute(from).unwrap_or_else(|_| from.to_path_buf());
+    tracing::info!("θ resumes from the checkpoint {}", from.display());
+    Ok(Some(from.display().to_string()))
+}
+
 fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let config = run_config(&args)?;
+    if args.resume_theta.is_some() && config.run.mode == Mode::Inprocess {
+        return Err(usage(
+            "--resume-theta: θ checkpoints are kept by the controller daemon; use --mode \
+             lockstep or realtime to resume from one",
+        ));
+    }
     let (config, instance, out) = prepare_run(
         config,
         args.instance.as_ref(),
         args.out.clone(),
+        args.force,
         default_out_dir,
     )?;
+    let theta_resumed_from = resume_theta(&config, &instance, args.resume_theta.as_deref())?;
     let signals = Signals::install()?;
     let stop = Arc::clone(&signals.stop);
 
@@ -437,11 +637,25 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             off.join(", ")
         );
     }
-    let (rows, timing, faults, fallen_at, interrupted, failure, stalled) =
+    let start_unix_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let sink = RunSink::create(&out, &config, start_unix_ns, theta_resumed_from.clone())
+        .with_context(|| format!("cannot start writing the run into {}", out.display()))?;
+    let (sink, timing, faults, fallen_at, interrupted, failure, stalled) =
         if config.run.mode == Mode::Inprocess {
-            let o = run_inprocess(&config, &stop)?;
+            let mut sink = sink;
+            let mut n: u32 = 0;
+            let o = run_inprocess_streaming(&config, &stop, |row| {
+                sink.push(row);
+                n = n.wrapping_add(1);
+                if n.is_multiple_of(1024) {
+                    sink.tick();
+                }
+                sink.failure().is_none()
+            })?;
             (
-                o.rows,
+                Some(sink),
                 Timing::default(),
                 o.faults,
                 o.fallen_at,
@@ -456,11 +670,14 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 &out,
                 &instance,
                 args.log_level.as_deref(),
-                &launcher::LaunchOptions::default(),
+                launcher::LaunchOptions {
+                    load_threads: 0,
+                    sink: Some(sink),
+                },
                 &stop,
             )?;
             (
-                o.rows,
+                o.sink,
                 o.timing,
                 o.faults,
                 o.fallen_at,
@@ -477,16 +694,37 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         (Some(why), None) => Ending::ChildDeath(why.clone()),
         (None, None) => Ending::Completed,
     };
-    write_telemetry_csv(&out.join("telemetry.csv"), &rows)
-        .with_context(|| format!("cannot write {}", out.join("telemetry.csv").display()))?;
-    let report = Report::new(&config, &rows, timing, faults, interrupted).ended(&ending);
-    report
-        .write(&out.join("report.json"))
-        .with_context(|| format!("cannot write {}", out.join("report.json").display()))?;
-    afsmc_launcher::report_md::write_run_outputs(&out, &config, &report, &rows);
+    let Some(sink) = sink else {
+        anyhow::bail!("the telemetry writer thread ended unexpectedly; see the log above");
+    };
+    let end = sink.finish();
+    let mut report =
+        Report::from_tracking(&config, end.tracking, timing, faults, interrupted).ended(&ending);
+    report.complete = end.failure.is_none();
+    report.recorded_ticks = end.rows;
+    report.ticks = end.rows;
+    report.start_unix_ns = start_unix_ns;
+    report.theta_resumed_from = theta_resumed_from;
+    report.recording_failure.clone_from(&end.failure);
+    report.power_share_method = end.spectrum_method;
+    if let Err(e) = report.write(&out.join("report.json")) {
+        eprintln!(
+            "afsmc: cannot write {}: {e}; the report.json left there is the last one written while the run went (\"complete\": false)",
+            out.join("report.json").display()
+        );
+    }
+    let recording = end.recording_complete.then(|| out.join("recording.mcap"));
+    afsmc_launcher::report_md::write_figures_and_markdown(&out, &report, &end.plot_rows, recording);
     print!("{}", summary(&report));
     println!("  written to {}", out.display());
 
+    if let Some(why) = &end.failure {
+        eprintln!(
+            "afsmc: the run stopped because its files could not be written: {why}. Free some \
+             space (or choose another --out) and run again."
+        );
+        return Ok(ExitCode::from(1));
+    }
     if interrupted {
         return Ok(signals.exit_code());
     }
@@ -512,8 +750,12 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     config.run.duration_s = afsmc_common::time::parse_duration_s(&args.duration)
         .map_err(|e| usage(format!("--duration: {e}")))?;
     config.validate().map_err(usage)?;
-    let (config, instance, out) =
-        prepare_run(config, args.instance.as_ref(), args.out.clone(), |c| {
+    let (config, instance, out) = prepare_run(
+        config,
+        args.instance.as_ref(),
+        args.out.clone(),
+        args.force,
+        |c| {
             default_out_dir(c).with_file_name(format!(
                 "{}-soak",
                 default_out_dir(c)
@@ -524,12 +766,13 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
                     .next()
                     .unwrap_or("run")
             ))
-        })?;
+        },
+    )?;
     let signals = Signals::install()?;
     tracing::info!(duration_s = config.run.duration_s, load_threads = args.load, instance = %instance, out = %out.display(), "soak running");
     let options = launcher::LaunchOptions {
-        keep_rows: false,
         load_threads: args.load,
+        sink: None,
     };
     let outcome = launcher::run_two_process(
         &config,
@@ -537,7 +780,7 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         &out,
         &instance,
         args.log_level.as_deref(),
-        &options,
+        options,
         &signals.stop,
     )?;
     let mut report = Report::new(
