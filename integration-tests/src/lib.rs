@@ -219,7 +219,9 @@ pub fn wait_for_new_child(pid: u32, name: &str, old: u32, limit: Duration) -> u3
                 .unwrap_or(false)
         };
         if let Some((p, _)) = children_of(pid).into_iter().find(|(p, c)| {
-            *p != old && alive(*p) && (name.starts_with(c.as_str()) || c.starts_with(name))
+            // The kernel keeps 15 characters of a command name; a child between fork and
+            // exec still carries its parent's name ("afsmc"), which must not match.
+            *p != old && alive(*p) && (c == name || (c.len() >= 15 && name.starts_with(c.as_str())))
         }) {
             return p;
         }

@@ -121,7 +121,7 @@ fn a_nan_state_far_ahead_is_counted_and_the_loop_goes_on() {
     // The counters of its last status, as its last log line gives them.
     let said = std::fs::read_to_string(dir.join("controller.err")).unwrap();
     assert!(
-        said.contains("answered=50 rejected=1 lost=0"),
+        said.contains("answered=50 rejected=1 ") && said.contains(" lost=0 "),
         "answered 50, rejected 1, lost none: {said}"
     );
     drop(controller);
