@@ -945,7 +945,7 @@ pub fn run_two_process(
         }
     }
     // Stop whoever is left, then collect everything they published.
-    let drain_all = |c: &mut Collected, rows_out: &mut RowsOut, faults: &Faults| {
+    let mut drain_all = |c: &mut Collected, rows_out: &mut RowsOut, faults: &Faults| {
         while drain(c) {
             rows_out.release(c, config, false, writer.as_ref(), faults);
         }

@@ -373,7 +373,14 @@ fn sigint_during_afsmc_tune_writes_the_best_so_far_and_it_runs() {
     .unwrap();
     let out = dir.join("tuned.toml");
     let mut child = Command::new(env!("CARGO_BIN_EXE_afsmc"))
-        .args(["tune", "--budget", "400", "--scenarios", "nominal,noisy", "--config"])
+        .args([
+            "tune",
+            "--budget",
+            "400",
+            "--scenarios",
+            "nominal,noisy",
+            "--config",
+        ])
         .arg(&base)
         .arg("--out")
         .arg(&out)
@@ -399,7 +406,14 @@ fn sigint_during_afsmc_tune_writes_the_best_so_far_and_it_runs() {
     assert!(text.contains("# INTERRUPTED by a signal after "), "{text}");
     assert!(text.contains("pole-mass-kg = 0.12"), "{text}");
     let run = Command::new(env!("CARGO_BIN_EXE_afsmc"))
-        .args(["run", "--mode", "inprocess", "--duration", "0.2", "--config"])
+        .args([
+            "run",
+            "--mode",
+            "inprocess",
+            "--duration",
+            "0.2",
+            "--config",
+        ])
         .arg(&out)
         .arg("--out")
         .arg(dir.join("run"))
