@@ -12,28 +12,76 @@ pub fn tick_count(duration_s: f64, period_ns: u64) -> u64 {
 
 /// Why a duration could not be read.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{text:?} is not a duration: write seconds (20, 0.5) or a number with a unit s, m or h (30s, 10m, 1h)")]
-pub struct DurationError {
-    pub text: String,
+pub enum DurationError {
+    #[error(
+        "{text:?} is not a duration: write seconds (20, 0.5) or numbers with the units h, m, \
+         s, ms (30s, 10m, 1h, 1m30s, 500ms)"
+    )]
+    Malformed { text: String },
+    #[error(
+        "{text:?}: a run lasts longer than zero; write a positive duration such as 20 or 1m30s"
+    )]
+    NotPositive { text: String },
 }
 
-/// Reads `20`, `0.5`, `30s`, `10m`, `1h` as seconds.
+/// Reads `20`, `0.5`, `30s`, `10m`, `1h`, `500ms` and sums like `1m30s` or `1h 2m` as
+/// seconds.
 pub fn parse_duration_s(text: &str) -> Result<f64, DurationError> {
-    let err = || DurationError {
+    let malformed = || DurationError::Malformed {
         text: text.to_string(),
     };
     let trimmed = text.trim();
-    let (number, scale) = match trimmed.char_indices().last() {
-        Some((i, 's')) => (&trimmed[..i], 1.0),
-        Some((i, 'm')) => (&trimmed[..i], 60.0),
-        Some((i, 'h')) => (&trimmed[..i], 3600.0),
-        _ => (trimmed, 1.0),
-    };
-    let value: f64 = number.trim().parse().map_err(|_| err())?;
-    if !value.is_finite() || value <= 0.0 {
-        return Err(err());
+    if trimmed.starts_with('-') {
+        return Err(DurationError::NotPositive {
+            text: text.to_string(),
+        });
     }
-    Ok(value * scale)
+    if let Ok(seconds) = trimmed.parse::<f64>() {
+        if !seconds.is_finite() {
+            return Err(malformed());
+        }
+        if seconds <= 0.0 {
+            return Err(DurationError::NotPositive {
+                text: text.to_string(),
+            });
+        }
+        return Ok(seconds);
+    }
+    let mut rest = trimmed;
+    let mut total = 0.0;
+    let mut parts = 0;
+    while !rest.is_empty() {
+        let number_len = rest
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(rest.len());
+        if number_len == 0 {
+            return Err(malformed());
+        }
+        let value: f64 = rest[..number_len].parse().map_err(|_| malformed())?;
+        rest = &rest[number_len..];
+        let unit_len = rest
+            .find(|c: char| !c.is_ascii_alphabetic())
+            .unwrap_or(rest.len());
+        let scale = match &rest[..unit_len] {
+            "h" => 3600.0,
+            "m" | "min" => 60.0,
+            "s" => 1.0,
+            "ms" => 1e-3,
+            _ => return Err(malformed()),
+        };
+        rest = rest[unit_len..].trim_start();
+        total += value * scale;
+        parts += 1;
+    }
+    if parts == 0 || !total.is_finite() {
+        return Err(malformed());
+    }
+    if total <= 0.0 {
+        return Err(DurationError::NotPositive {
+            text: text.to_string(),
+        });
+    }
+    Ok(total)
 }
 
 /// True when tick `k` is a positive multiple of `every` (> 0): how "every n-th tick"
@@ -61,7 +109,21 @@ mod tests {
         assert_eq!(parse_duration_s("30s").unwrap(), 30.0);
         assert_eq!(parse_duration_s("10m").unwrap(), 600.0);
         assert_eq!(parse_duration_s("1h").unwrap(), 3600.0);
-        assert!(parse_duration_s("-1").is_err());
+        assert_eq!(parse_duration_s("1m30s").unwrap(), 90.0);
+        assert_eq!(parse_duration_s("500ms").unwrap(), 0.5);
+        assert_eq!(parse_duration_s("1h 2m").unwrap(), 3720.0);
+        assert_eq!(parse_duration_s("1.5h").unwrap(), 5400.0);
+        assert!(matches!(
+            parse_duration_s("-5"),
+            Err(DurationError::NotPositive { .. })
+        ));
+        assert!(matches!(
+            parse_duration_s("0s"),
+            Err(DurationError::NotPositive { .. })
+        ));
+        assert!(parse_duration_s("5 parsecs").is_err());
+        assert!(parse_duration_s("m").is_err());
+        assert!(parse_duration_s("inf").is_err());
         assert!(parse_duration_s("soon").is_err());
         assert!(parse_duration_s("").is_err());
     }

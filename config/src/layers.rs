@@ -39,8 +39,17 @@ fn parse_layer(origin: &str, text: &str) -> Result<toml::Table, ConfigError> {
             key_hint: "not valid TOML: ".into(),
             message: e.to_string(),
         })?;
-    let deserializer = toml::Deserializer::new(text);
-    if let Err(e) = serde_path_to_error::deserialize::<_, Config>(deserializer) {
+    // The layer is checked over the built-in defaults, so that a table naming only some
+    // of its keys (a partial [plant.model]) is checked, and later merged, key by key.
+    let mut over_defaults =
+        toml::Table::try_from(Config::default()).map_err(|e| ConfigError::Parse {
+            origin: "built-in defaults".into(),
+            key_hint: String::new(),
+            message: e.to_string(),
+        })?;
+    merge(&mut over_defaults, table.clone(), "");
+    if let Err(e) = serde_path_to_error::deserialize::<_, Config>(toml::Value::Table(over_defaults))
+    {
         let path = e.path().to_string();
         return Err(ConfigError::Parse {
             origin: origin.into(),

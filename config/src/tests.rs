@@ -223,3 +223,93 @@ proptest! {
         let _ = c.validate();
     }
 }
+
+/// Every leaf key of a TOML table, as (dotted path, value).
+fn leaves(table: &toml::Table, path: &str, out: &mut Vec<(String, toml::Value)>) {
+    for (key, value) in table {
+        let here = if path.is_empty() {
+            key.clone()
+        } else {
+            format!("{path}.{key}")
+        };
+        match value {
+            toml::Value::Table(t) => leaves(t, &here, out),
+            v => out.push((here, v.clone())),
+        }
+    }
+}
+
+/// A file holding only `path = value` (its tables written as headers).
+fn file_with(path: &str, value: &toml::Value) -> ConfigFile {
+    let (table, key) = path.rsplit_once('.').map_or(("", path), |(t, k)| (t, k));
+    let mut text = String::new();
+    if !table.is_empty() {
+        text.push_str(&format!("[{table}]\n"));
+    }
+    text.push_str(&format!("{key} = {value}\n"));
+    ConfigFile {
+        origin: format!("one-key file for {path}"),
+        text,
+    }
+}
+
+/// Another value of the same type, so that the key's change can be seen; None where no
+/// value can be made up generically (an enum's name, a list), which still checks that a
+/// file naming just that key is accepted and changes nothing else.
+fn changed(value: &toml::Value) -> Option<toml::Value> {
+    match value {
+        toml::Value::Float(f) => Some(toml::Value::Float(f * 0.5 + 0.25)),
+        toml::Value::Integer(i) => Some(toml::Value::Integer(i + 1)),
+        toml::Value::Boolean(b) => Some(toml::Value::Boolean(!b)),
+        _ => None,
+    }
+}
+
+#[test]
+fn a_file_naming_one_key_overrides_only_that_key_for_every_key_of_the_schema() {
+    let base = Config::layered(Some("liu"), None).unwrap();
+    let base_table = toml::Table::try_from(&base).unwrap();
+    let mut keys = Vec::new();
+    leaves(&base_table, "", &mut keys);
+    assert!(keys.len() > 60, "the schema has {} keys", keys.len());
+    let mut changed_keys = 0;
+    for (path, value) in &keys {
+        if path == "profile" {
+            continue;
+        }
+        let new = changed(value).unwrap_or_else(|| value.clone());
+        let file = file_with(path, &new);
+        let layered = Config::layered(Some("liu"), Some(&file))
+            .unwrap_or_else(|e| panic!("a file with just {path} is refused: {e}\n{}", file.text));
+        let mut got = Vec::new();
+        leaves(&toml::Table::try_from(&layered).unwrap(), "", &mut got);
+        let differing: Vec<&String> = got
+            .iter()
+            .zip(&keys)
+            .filter(|((_, a), (_, b))| a != b)
+            .map(|((p, _), _)| p)
+            .collect();
+        if new != *value {
+            changed_keys += 1;
+            assert_eq!(differing, vec![path], "a file with just {path}");
+        } else {
+            assert!(
+                differing.is_empty(),
+                "a file with just {path}: {differing:?}"
+            );
+        }
+    }
+    assert!(changed_keys > 50, "{changed_keys} keys changed one by one");
+}
+
+#[test]
+fn three_of_the_plant_models_four_keys_are_accepted() {
+    let file = ConfigFile {
+        origin: "partial.toml".into(),
+        text: "[plant.model]\ncart-mass-kg = 2.0\npole-mass-kg = 0.2\nhalf-length-m = 0.6\n".into(),
+    };
+    let c = Config::layered(Some("paper"), Some(&file)).unwrap();
+    let paper = Config::layered(Some("paper"), None).unwrap();
+    assert_eq!(c.plant.model.cart_mass_kg, 2.0);
+    assert_eq!(c.plant.model.gravity_m_s2, paper.plant.model.gravity_m_s2);
+}

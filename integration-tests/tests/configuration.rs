@@ -116,3 +116,67 @@ fn run_refuses_bad_flags_before_starting() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown profile"));
 }
+
+fn afsmc(args: &[&str]) -> (i32, String) {
+    let out = Command::new(bin("afsmc"))
+        .args(args)
+        .env("NO_COLOR", "1")
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr),
+    )
+}
+
+#[test]
+fn durations_are_read_as_people_write_them_and_a_negative_one_is_said_plainly() {
+    let dir = scratch("config-durations");
+    let (code, text) = afsmc(&["run", "--mode", "inprocess", "--duration", "-5"]);
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("--duration")
+            && text.contains("positive")
+            && !text.contains("unexpected argument"),
+        "{text}"
+    );
+    // 500 ms: too short for ITSE(10 s), and the summary and report.md say why.
+    let out = dir.join("short");
+    let out_s = out.display().to_string();
+    let (code, text) = afsmc(&[
+        "run",
+        "--mode",
+        "inprocess",
+        "--duration",
+        "500ms",
+        "--out",
+        &out_s,
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("500 ticks of 1 ms"), "{text}");
+    assert!(text.contains("— (run < 10 s)"), "{text}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("— (the run is shorter than 10 s)"), "{md}");
+    let out = dir.join("ninety");
+    let out_s = out.display().to_string();
+    let (code, text) = afsmc(&[
+        "run",
+        "--mode",
+        "inprocess",
+        "--duration",
+        "1m30s",
+        "--out",
+        &out_s,
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("90000 ticks of 1 ms"), "{text}");
+}
+
+#[test]
+fn a_file_naming_three_of_the_plant_models_four_keys_runs() {
+    let (code, text) = check(
+        "partial-model",
+        "[plant.model]\ncart-mass-kg = 2.0\npole-mass-kg = 0.2\nhalf-length-m = 0.6\n",
+    );
+    assert_eq!(code, 0, "{text}");
+}

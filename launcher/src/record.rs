@@ -439,6 +439,31 @@ fn cell(v: Option<f64>) -> String {
     v.map_or_else(|| "—".to_string(), |v| format!("{v:.6e}"))
 }
 
+/// Why a metric over the first `horizon_s` is missing, in a few words: the run is
+/// configured shorter, or it ended before (a fall, a signal, a full disk).
+pub fn missing_horizon_reason(report: &Report, horizon_s: f64) -> &'static str {
+    let needed = afsmc_common::time::tick_count(horizon_s, report.period_ns);
+    if report.ticks < needed {
+        if horizon_s <= 10.0 {
+            "run < 10 s"
+        } else {
+            "run < 20 s"
+        }
+    } else if horizon_s <= 10.0 {
+        "ended < 10 s"
+    } else {
+        "ended < 20 s"
+    }
+}
+
+/// A metric over the first `horizon_s`, or "— (run < 10 s)" with its reason.
+fn horizon_cell(report: &Report, v: Option<f64>, horizon_s: f64) -> String {
+    match v {
+        Some(_) => cell(v),
+        None => format!("— ({})", missing_horizon_reason(report, horizon_s)),
+    }
+}
+
 /// The summary table printed at the end of a run.
 pub fn summary(report: &Report) -> String {
     let t = &report.tracking;
@@ -463,22 +488,22 @@ pub fn summary(report: &Report) -> String {
         s,
         "  {:<34} {:>14} {:>14}",
         "ITSE  ∫t·e² dt (rad²·s²)",
-        cell(t.itse_10s),
-        cell(t.itse_20s)
+        horizon_cell(report, t.itse_10s, 10.0),
+        horizon_cell(report, t.itse_20s, 20.0)
     );
     let _ = writeln!(
         s,
         "  {:<34} {:>14} {:>14}",
         "ISE   ∫e² dt (rad²·s)",
-        cell(t.ise_10s),
-        cell(t.ise_20s)
+        horizon_cell(report, t.ise_10s, 10.0),
+        horizon_cell(report, t.ise_20s, 20.0)
     );
     let _ = writeln!(
         s,
         "  {:<34} {:>14} {:>14}",
         "IAE   ∫|e| dt (rad·s)",
-        cell(t.iae_10s),
-        cell(t.iae_20s)
+        horizon_cell(report, t.iae_10s, 10.0),
+        horizon_cell(report, t.iae_20s, 20.0)
     );
     let _ = writeln!(
         s,

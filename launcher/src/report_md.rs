@@ -136,7 +136,16 @@ pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
         ("ISE ∫e² dt (rad²·s)", t.ise_10s, t.ise_20s),
         ("IAE ∫\\|e\\| dt (rad·s)", t.iae_10s, t.iae_20s),
     ] {
-        let _ = writeln!(md, "| {name} | {} | {} |", cell(a), cell(b));
+        let why = |v: Option<f64>, horizon: f64| match v {
+            Some(_) => cell(v),
+            None => match crate::record::missing_horizon_reason(report, horizon) {
+                "run < 10 s" => "— (the run is shorter than 10 s)".to_string(),
+                "run < 20 s" => "— (the run is shorter than 20 s)".to_string(),
+                "ended < 10 s" => "— (the run ended before 10 s)".to_string(),
+                _ => "— (the run ended before 20 s)".to_string(),
+            },
+        };
+        let _ = writeln!(md, "| {name} | {} | {} |", why(a, 10.0), why(b, 20.0));
     }
     let _ = writeln!(md, "\n| metric | value |\n|---|---:|");
     for (name, v) in [

@@ -137,9 +137,9 @@ struct RunArgs {
     /// Default: the configuration's controller.kind (afsmc).
     #[arg(long, value_enum)]
     controller: Option<ControllerArg>,
-    /// Run length: seconds (20, 0.5) or with a unit (30s, 10m, 1h). Default: the
-    /// configuration's run.duration-s (20 s).
-    #[arg(long, value_name = "D")]
+    /// Run length: seconds (20, 0.5) or with units (30s, 10m, 1h, 1m30s, 500ms). Default:
+    /// the configuration's run.duration-s (20 s).
+    #[arg(long, value_name = "D", allow_hyphen_values = true)]
     duration: Option<String>,
     /// Instance name, which keeps this run's IPC services apart from any other's.
     /// Default: a fresh name per run.
@@ -211,8 +211,13 @@ struct SoakArgs {
     /// TOML file whose keys override the profile (the budget is in its [soak] table).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// How long: seconds (600) or with a unit (10m, 1h). Default: 10m.
-    #[arg(long, value_name = "D", default_value = "10m")]
+    /// How long: seconds (600) or with units (10m, 1h, 1h30m). Default: 10m.
+    #[arg(
+        long,
+        value_name = "D",
+        default_value = "10m",
+        allow_hyphen_values = true
+    )]
     duration: String,
     /// Busy threads the launcher runs as load while the loop runs. Default: 0.
     #[arg(long, value_name = "N", default_value_t = 0)]
