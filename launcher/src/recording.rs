@@ -3,9 +3,11 @@
 //! Three JSON channels with JSON-schema schemas, one message per tick on each:
 //! `/afsmc/state` (the plant's true state and the reference), `/afsmc/control` (the
 //! controller's u and the u the plant applied) and `/afsmc/telemetry` (s, the estimates,
-//! the true f and g, the flags). Log and publish times are the tick time t in
-//! nanoseconds; after a plant restart (a new epoch, t from 0 again) they carry on from
-//! the previous epoch's last tick, so they never go backwards. The message sequence is k.
+//! the true f and g, the flags). Log and publish times are on the wall clock: the run's
+//! start (ns since the UNIX epoch, `start_unix_ns` in the metadata and in report.json)
+//! plus the tick time t; after a plant restart (a new epoch, t from 0 again) they carry
+//! on from the previous epoch's last tick, so they never go backwards. The message
+//! sequence is k. The header's profile is `afsmc`.
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write as _};
