@@ -115,7 +115,7 @@ fn a_stopped_search_returns_the_best_so_far_marked_interrupted() {
 }
 
 /// A base whose plant differs from liu's in three of `[plant.model]`'s four keys: the
-/// profile must still load (a file may not name that table in part).
+/// profile must still load (a file names only the keys it changes, table by table).
 #[test]
 fn a_profile_of_a_changed_plant_loads_back() {
     let mut options = small_search(2);
@@ -126,7 +126,6 @@ fn a_profile_of_a_changed_plant_loads_back() {
     let result = tune::tune(&options, &mut |_| {}).unwrap();
     let text = tune::profile_toml(&result, "afsmc tune --test").unwrap();
     assert!(text.contains("[plant.model]"), "{text}");
-    assert!(text.contains("gravity-m-s2 = 9.8"), "{text}");
     let mut expected = result.config.clone();
     expected.profile = "tuned".into();
     assert_eq!(load_back(&text), expected);
@@ -135,7 +134,8 @@ fn a_profile_of_a_changed_plant_loads_back() {
 #[test]
 fn the_constraints_name_what_a_chattering_result_breaks() {
     let config = Config::layered(Some("tuned"), None).unwrap();
-    let good = tune::evaluate(&config, &Scenario::ALL);
+    // The paper's plant: the rig and encoder scenarios are plants `tuned` was not made for.
+    let good = tune::evaluate(&config, &Scenario::PAPER_PLANT);
     let good = tune::Evaluation {
         values: vec![],
         cost: good.iter().map(|s| s.cost).sum(),
