@@ -153,7 +153,7 @@ fn durations_are_read_as_people_write_them_and_a_negative_one_is_said_plainly() 
         &out_s,
     ]);
     assert_eq!(code, 0, "{text}");
-    assert!(text.contains("500 ticks of 1 ms"), "{text}");
+    assert!(text.contains("501 of 501 ticks of 1 ms"), "{text}");
     assert!(text.contains("— (run < 10 s)"), "{text}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("— (the run is shorter than 10 s)"), "{md}");
@@ -169,7 +169,7 @@ fn durations_are_read_as_people_write_them_and_a_negative_one_is_said_plainly() 
         &out_s,
     ]);
     assert_eq!(code, 0, "{text}");
-    assert!(text.contains("90000 ticks of 1 ms"), "{text}");
+    assert!(text.contains("90001 of 90001 ticks of 1 ms"), "{text}");
 }
 
 #[test]
