@@ -253,3 +253,21 @@ pub fn config_file(dir: &Path, text: &str) -> String {
     std::fs::write(&path, text).expect("config file");
     path.display().to_string()
 }
+
+/// Starts `afsmc-controller` alone for `instance` in `mode` with the default configuration,
+/// its log in `dir` (controller.log, controller.err), under a guard.
+pub fn start_controller(dir: &Path, instance: &str, mode: afsmc_config::Mode) -> Guard {
+    let mut config = afsmc_config::Config::default();
+    config.run.mode = mode;
+    let mut command = Command::new(bin("afsmc-controller"));
+    command
+        .args([
+            "--config",
+            &config_file(dir, &config.to_toml()),
+            "--instance",
+            instance,
+        ])
+        .stdout(std::fs::File::create(dir.join("controller.log")).expect("log file"))
+        .stderr(std::fs::File::create(dir.join("controller.err")).expect("log file"));
+    Guard::spawn(command, instance)
+}

@@ -12,29 +12,13 @@ use std::time::{Duration, Instant};
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::plant_port::{PlantPort, Take};
 use afsmc_common::wire::{ControlInput, PlantTelemetry, ServiceNames};
-use afsmc_config::{Config, Mode};
+use afsmc_config::Mode;
 use integration_tests::{
-    assert_nothing_left, bin, children_of, config_file, instance, report, scratch, start_afsmc,
-    wait_for_child, Guard,
+    assert_nothing_left, bin, children_of, instance, report, scratch, start_afsmc,
+    start_controller, wait_for_child,
 };
 
 const BOUND: Duration = Duration::from_secs(120);
-
-fn start_controller(dir: &std::path::Path, inst: &str) -> Guard {
-    let mut config = Config::default();
-    config.run.mode = Mode::Lockstep;
-    let mut command = Command::new(bin("afsmc-controller"));
-    command
-        .args([
-            "--config",
-            &config_file(dir, &config.to_toml()),
-            "--instance",
-            inst,
-        ])
-        .stdout(std::fs::File::create(dir.join("controller.log")).unwrap())
-        .stderr(std::fs::File::create(dir.join("controller.err")).unwrap());
-    Guard::spawn(command, inst)
-}
 
 fn wait_for_controller(port: &PlantPort) {
     let start = Instant::now();
@@ -52,7 +36,7 @@ fn a_second_control_publisher_or_a_second_plant_is_refused_naming_the_holder() {
     let dir = scratch("secondpub");
     let inst = instance("secondpub");
     let port = PlantPort::open(&inst, 1_000_000, 3).unwrap();
-    let mut controller = start_controller(&dir, &inst);
+    let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
     wait_for_controller(&port);
     let names = ServiceNames::new(&inst);
     let node = iox::create_node(&format!("hostile-{inst}")).unwrap();
@@ -99,7 +83,7 @@ fn a_nan_state_far_ahead_is_counted_and_the_loop_goes_on() {
     let inst = instance("nanahead");
     let stop = AtomicBool::new(false);
     let mut port = PlantPort::open(&inst, 1_000_000, 5).unwrap();
-    let mut controller = start_controller(&dir, &inst);
+    let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
     wait_for_controller(&port);
     let mut exchange = |seq: u64, x1: f64| {
         let published = port

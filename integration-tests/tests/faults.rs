@@ -11,11 +11,10 @@ use afsmc_common::flags;
 use afsmc_common::iox::{self, ServiceKind};
 use afsmc_common::plant_port::{PlantPort, Take};
 use afsmc_common::wire::{ControllerStatus, ServiceNames};
-use afsmc_config::Config;
 use afsmc_config::Mode;
 use integration_tests::{
     assert_nothing_left, bin, config_file, instance, report, run_afsmc, scratch, start_afsmc,
-    telemetry_lines, wait_for_child, wait_for_new_child, Guard,
+    start_controller, telemetry_lines, wait_for_child, wait_for_new_child,
 };
 
 const BOUND: Duration = Duration::from_secs(120);
@@ -155,26 +154,6 @@ fn a_killed_plant_is_restarted_and_the_controller_follows_the_new_epoch() {
         second.iter().filter(|r| !r[8].is_empty()).count() > 2900,
         "the controller answers the new epoch"
     );
-}
-
-fn controller_config(dir: &std::path::Path, mode: Mode) -> String {
-    let mut config = Config::default();
-    config.run.mode = mode;
-    config_file(dir, &config.to_toml())
-}
-
-fn start_controller(dir: &std::path::Path, inst: &str, mode: Mode) -> Guard {
-    let mut command = Command::new(bin("afsmc-controller"));
-    command
-        .args([
-            "--config",
-            &controller_config(dir, mode),
-            "--instance",
-            inst,
-        ])
-        .stdout(std::fs::File::create(dir.join("controller.log")).unwrap())
-        .stderr(std::fs::File::create(dir.join("controller.err")).unwrap());
-    Guard::spawn(command, inst)
 }
 
 #[test]
