@@ -17,6 +17,12 @@ pub const REJECTED_STATE: u32 = 1 << 5;
 pub const WARMUP_ANSWER: u32 = 1 << 7;
 /// Controller: u was held to the rate limit |Δu| ≤ u-rate-max-per-tick.
 pub const RATE_LIMITED: u32 = 1 << 6;
+/// Controller: an operator's change (or a scheduled one) took effect at this tick
+/// (`afsmc set`, `stop`, `estop`, `resume`; docs/wire.md §10). Telemetry only.
+pub const OPERATOR: u32 = 1 << 8;
+/// Controller: held in the safe state by an operator's `afsmc estop` (u = safe-u, the
+/// law not stepped) until `afsmc resume`. This control answers the tick.
+pub const ESTOP: u32 = 1 << 9;
 
 /// Plant: no control arrived for this tick in time; the fallback was applied.
 pub const DEADLINE_MISS: u32 = 1 << 16;

@@ -117,7 +117,7 @@ impl IpcError {
         }
     }
 
-    fn port(
+    pub fn port(
         port: &'static str,
         service: &str,
         source: impl std::error::Error + Send + Sync + 'static,
@@ -129,7 +129,7 @@ impl IpcError {
         }
     }
 
-    fn service(service: &str, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+    pub fn service(service: &str, source: impl std::error::Error + Send + Sync + 'static) -> Self {
         IpcError::Service {
             service: service.into(),
             source: Box::new(source),
@@ -200,7 +200,7 @@ pub fn check_root() -> Result<std::path::PathBuf, IpcError> {
 /// This user's shared-memory files in /dev/shm: refuses any that another user owns (they
 /// could be swapped or truncated under a run), and makes this user's own 0600 (iceoryx2
 /// creates its node-id file 0666).
-fn guard_shared_memory() -> Result<(), IpcError> {
+pub fn guard_shared_memory() -> Result<(), IpcError> {
     use std::os::unix::fs::{MetadataExt as _, PermissionsExt as _};
     let prefix = shm_prefix();
     let Ok(entries) = std::fs::read_dir("/dev/shm") else {
@@ -306,7 +306,8 @@ fn access_hint() -> String {
     )
 }
 
-fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+/// An iceoryx2 service name, or why it is not one.
+pub fn service_name(name: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(name).map_err(|e| IpcError::service(name, e))
 }
 

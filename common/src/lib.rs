@@ -15,7 +15,8 @@
 //!   φ(s) of the paper (eqs. 3–6, 32–39);
 //! - [`time`]: the tick grid and durations as people write them;
 //! - [`realtime`]: CPU affinity, SCHED_FIFO and mlockall for a process;
-//! - [`logging`]: the one way every binary logs.
+//! - [`logging`]: the one way every binary logs;
+//! - [`operator`]: the commands an operator sends a running controller, and their events.
 //!
 //! ```
 //! use afsmc_common::fuzzy::{paper_state_basis, Basis, FuzzyBasis, Normalisation};
@@ -31,6 +32,7 @@ pub mod fuzzy;
 pub mod iox;
 pub mod limits;
 pub mod logging;
+pub mod operator;
 pub mod plant_port;
 pub mod realtime;
 pub mod services;

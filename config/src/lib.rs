@@ -8,6 +8,7 @@
 //! - [`schema`]: every table and key, with the defaults of the `liu` profile;
 //! - [`layers`]: the built-in profiles, a user's file, scenario presets, TOML out;
 //! - [`validate`]: ranges and relations;
+//! - [`live`]: the keys a running controller can change, and a change checked as a file is;
 //! - [`error`]: why a configuration was refused.
 //!
 //! ```
@@ -21,6 +22,7 @@
 
 pub mod error;
 pub mod layers;
+pub mod live;
 pub mod schema;
 pub mod validate;
 

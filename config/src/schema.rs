@@ -32,6 +32,19 @@ pub struct Config {
     pub faults: FaultsConfig,
     pub soak: SoakConfig,
     pub bridge: BridgeConfig,
+    /// Changes to live keys at given times of the run (`[[schedule]]`), as `afsmc set`
+    /// makes them by hand: for scripted experiments and tests.
+    pub schedule: Vec<ScheduledChange>,
+}
+
+/// One scheduled change: `[[schedule]] at-s = 5.0, set = { "controller.k1" = 4.0 }`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct ScheduledChange {
+    /// When it takes effect: at tick round(at-s / T).
+    pub at_s: f64,
+    /// The live keys it sets (`afsmc params` lists them) and their new values.
+    pub set: toml::Table,
 }
 
 impl Default for Config {
@@ -50,6 +63,7 @@ impl Default for Config {
             faults: FaultsConfig::default(),
             soak: SoakConfig::default(),
             bridge: BridgeConfig::default(),
+            schedule: Vec::new(),
         }
     }
 }
@@ -333,7 +347,7 @@ pub struct FaultsConfig {
     pub stall_plant_ms: u64,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
 pub struct AfsmcConfig {
     /// Adaptation rates r1, r2, r3 of eqs. (15)–(17).

@@ -508,6 +508,12 @@ impl Config {
                 });
             }
         }
+        // Each scheduled change, as `afsmc set` would check it at its time.
+        if !self.schedule.is_empty() && bad.is_empty() {
+            if let Err(more) = crate::live::check_schedule(self) {
+                bad.extend(more);
+            }
+        }
         if bad.is_empty() {
             Ok(())
         } else {

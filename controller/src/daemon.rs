@@ -22,7 +22,8 @@ use afsmc_config::{AfterSafeState, Config, Mode};
 use afsmc_model::{ControlTick, Controller};
 
 use crate::checkpoint::{self, Checkpointer, Snapshot};
-use crate::law::{AnyController, BuildError};
+use crate::law::{AnyController, BuildError, LiveParams};
+use crate::operator::{self, Action};
 
 /// Why the daemon stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -33,6 +34,8 @@ pub enum DaemonError {
     Build(#[from] BuildError),
     #[error(transparent)]
     Checkpoint(#[from] checkpoint::CheckpointError),
+    #[error("cannot start the thread that serves the operator's commands")]
+    Thread(#[source] std::io::Error),
 }
 
 const STATUS_INTERVAL_NS: u64 = 1_000_000_000;
@@ -88,8 +91,16 @@ pub fn run(
         Some(Checkpointer::start(path, instance))
     };
 
+    // The operator's commands (docs/wire.md §10): served beside the loop, taken at tick
+    // boundaries.
+    let operator_stop = std::sync::Arc::new(AtomicBool::new(false));
+    let (operator, operator_thread) =
+        operator::start(instance, config, std::sync::Arc::clone(&operator_stop))
+            .map_err(DaemonError::Thread)?;
+    let mut live = LiveParams::of(config);
+    let mut estopped = false;
+
     let lockstep = config.run.mode == Mode::Lockstep;
-    let watchdog = Duration::from_nanos(config.timing.watchdog_ns);
     let telemetry_wait = Duration::from_millis(config.timing.lockstep_timeout_ms);
     let faults = &config.faults;
     let mut last: Option<(u64, u64)> = None;
@@ -121,7 +132,7 @@ pub fn run(
         let timeout = if lockstep {
             Duration::from_millis(100)
         } else {
-            watchdog
+            Duration::from_nanos(live.watchdog_ns)
         };
         let wake = port.wait_for_state(timeout);
         let wake_ns = iox::monotonic_ns();
@@ -152,8 +163,8 @@ pub fn run(
                     safe = true;
                     status.safe_state_entries += 1;
                     tracing::warn!(
-                        watchdog_ns = config.timing.watchdog_ns,
-                        safe_u = c.safe_u,
+                        watchdog_ns = live.watchdog_ns,
+                        safe_u = live.safe_u,
                         "no state sample within the watchdog: safe state"
                     );
                 }
@@ -163,7 +174,7 @@ pub fn run(
                     seq,
                     state_publish_ns: 0,
                     publish_ns: iox::monotonic_ns(),
-                    u: c.safe_u,
+                    u: live.safe_u,
                     flags: flags::SAFE_STATE,
                     wire_version: WIRE_VERSION,
                 })?;
@@ -254,6 +265,24 @@ pub fn run(
         } else if in_sequence.is_some() {
             rejected_in_gap += 1;
         }
+        // A tick boundary: what the operator staged for this tick takes effect now, before
+        // the law takes the state (only at an accepted state: a rejected one, whatever
+        // its seq, moves nothing).
+        let changed = observation.is_some()
+            && operator.at_tick(
+                sample.epoch,
+                sample.seq,
+                sample.t_s,
+                |action| match action {
+                    Action::Retune(params) => {
+                        params.apply(&mut tick);
+                        live = params;
+                    }
+                    Action::Stop => {}
+                    Action::Estop => estopped = true,
+                    Action::Resume => estopped = false,
+                },
+            );
 
         let mut row = ControllerTelemetry {
             epoch: sample.epoch,
@@ -289,6 +318,28 @@ pub fn run(
                 std::thread::sleep(Duration::from_millis(faults.stall_controller_ms));
             }
         }
+        if estopped && observation.is_some() {
+            // An operator's estop: the safe value answers the tick; the law is not
+            // stepped, so θ is kept as it was.
+            port.publish_control(ControlInput {
+                epoch: sample.epoch,
+                seq: sample.seq,
+                state_publish_ns: sample.publish_ns,
+                publish_ns: iox::monotonic_ns(),
+                u: live.safe_u,
+                flags: flags::ESTOP,
+                wire_version: WIRE_VERSION,
+            })?;
+            tick.note_sent(live.safe_u);
+            status.answered += 1;
+            status.safe_controls += 1;
+            row.u = live.safe_u;
+            row.flags = flags::ESTOP | if changed { flags::OPERATOR } else { 0 };
+            if !port.publish_telemetry(row, lockstep, telemetry_wait, stop)? {
+                status.lost_telemetry += 1;
+            }
+            continue;
+        }
         let before = iox::monotonic_ns();
         let answer = observation.map(|obs| tick.step(&obs));
         let compute_ns = iox::monotonic_ns() - before;
@@ -317,7 +368,8 @@ pub fn run(
         } else {
             status.rejected += 1;
         }
-        row.flags = ControlTick::<AnyController>::flags_of(answer.as_ref());
+        row.flags = ControlTick::<AnyController>::flags_of(answer.as_ref())
+            | if changed { flags::OPERATOR } else { 0 };
         let recording_from = iox::monotonic_ns();
         if !port.publish_telemetry(row, lockstep, telemetry_wait, stop)? {
             status.lost_telemetry += 1;
@@ -326,6 +378,8 @@ pub fn run(
         status.telemetry_publish_ns_total += recording_ns;
         status.telemetry_publish_ns_max = status.telemetry_publish_ns_max.max(recording_ns);
     }
+    operator_stop.store(true, Ordering::Relaxed);
+    let _ = operator_thread.join();
     status.final_status = 1;
     status.in_safe_state = u32::from(safe);
     port.publish_status(status)?;

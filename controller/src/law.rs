@@ -134,7 +134,7 @@ pub fn command_limits(config: &Config) -> CommandLimits {
 impl Afsmc {
     /// An AFSMC with every θ at `theta-init`.
     pub fn new(config: &Config) -> Result<Self, BuildError> {
-        let gains = config.controller.afsmc.clone();
+        let gains = config.controller.afsmc;
         let fuzzy_basis = FuzzyBasis::compile(&config.fuzzy.state_basis, 2).map_err(|source| {
             BuildError::Basis {
                 basis: "state-basis",
@@ -195,6 +195,10 @@ impl Afsmc {
 }
 
 impl Controller for Afsmc {
+    fn note_sent(&mut self, u: f64) {
+        self.last_u = Some(u);
+    }
+
     fn reset(&mut self) {
         self.theta_f = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
         self.theta_g = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
@@ -367,11 +371,75 @@ pub fn control_tick(config: &Config) -> Result<ControlTick<AnyController>, Build
     .with_rate_estimate(config.controller.rate_estimate))
 }
 
+/// The values of the live keys (afsmc_config::live) that the controller's half of the
+/// tick uses, copied out of a checked configuration: a live change hands the loop one of
+/// these, applied at a tick boundary without allocating. The adapted θ, the law's
+/// internal state and the last command are kept.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LiveParams {
+    reference: Reference,
+    k1: f64,
+    afsmc: AfsmcConfig,
+    eta: f64,
+    boundary_layer: f64,
+    command: CommandLimits,
+    /// The watchdog (ns) and the safe value, which the daemon reads.
+    pub watchdog_ns: u64,
+    pub safe_u: f64,
+}
+
+impl LiveParams {
+    pub fn of(config: &Config) -> Self {
+        Self {
+            reference: config.reference,
+            k1: config.controller.k1,
+            afsmc: config.controller.afsmc,
+            eta: config.controller.smc.eta,
+            boundary_layer: config.controller.smc.boundary_layer,
+            command: command_limits(config),
+            watchdog_ns: config.timing.watchdog_ns,
+            safe_u: config.controller.safe_u,
+        }
+    }
+
+    /// The reference in force with these values.
+    pub fn reference(&self) -> Reference {
+        self.reference
+    }
+
+    /// Puts these values in force from the next step on.
+    pub fn apply(&self, tick: &mut ControlTick<AnyController>) {
+        tick.set_command_limits(self.command);
+        match tick.law_mut() {
+            AnyController::Afsmc(a) => {
+                a.reference = self.reference;
+                a.k1 = self.k1;
+                // The structure (offset, projection, saturation, θ's initial value) cannot
+                // change live; the configuration this came from has the same.
+                a.gains = self.afsmc;
+                a.command = self.command;
+            }
+            AnyController::Smc(c) => {
+                c.reference = self.reference;
+                c.k1 = self.k1;
+                c.config.eta = self.eta;
+                c.config.boundary_layer = self.boundary_layer;
+            }
+        }
+    }
+}
+
 impl Controller for AnyController {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         match self {
             AnyController::Afsmc(c) => c.step(obs),
             AnyController::Smc(c) => c.step(obs),
+        }
+    }
+
+    fn note_sent(&mut self, u: f64) {
+        if let AnyController::Afsmc(c) = self {
+            c.note_sent(u);
         }
     }
 

@@ -21,6 +21,7 @@
 pub mod checkpoint;
 pub mod daemon;
 pub mod law;
+pub mod operator;
 
 pub use law::{
     control_tick, Afsmc, AnyController, BuildError, ControlOutput, Controller, Observation, Smc,

@@ -2,11 +2,15 @@
 //! over IPC must reproduce bit for bit. The tick itself is `afsmc_model::tick`, the same
 //! code `plant-sim` and the controller daemon run; this module only records it.
 
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use afsmc_common::flags;
+use afsmc_common::operator::{EventKind, OperatorEvent, KEY_TEXT};
+use afsmc_config::live::{self, Change};
 use afsmc_config::Config;
-use afsmc_controller::law::{control_tick, AnyController, BuildError};
-use afsmc_model::{closed_loop, ControlTick, LoopEnd};
+use afsmc_controller::law::{control_tick, AnyController, BuildError, LiveParams};
+use afsmc_model::{closed_loop_with, ControlTick, LoopEnd};
 
 use crate::record::{event_kind, ControllerColumns, Faults, Row};
 
@@ -21,6 +25,44 @@ pub struct Outcome {
     pub interrupted: bool,
     /// Stopped early because `on_row` asked (its recording failed).
     pub halted: bool,
+    /// The configuration's `[[schedule]]` as it took effect, one event per key changed.
+    pub operator_events: Vec<OperatorEvent>,
+}
+
+/// The configuration's schedule as the loop applies it: (tick, the values from then on,
+/// what changed), in order. The schedule was checked with the configuration.
+pub fn schedule(config: &Config) -> Vec<(u64, LiveParams, Vec<Change>)> {
+    let mut now = config.clone();
+    let mut out = Vec::new();
+    for entry in &config.schedule {
+        if let Ok((after, changes)) = live::apply(&now, &entry.pairs()) {
+            out.push((
+                entry.tick(config.timing.period_ns),
+                LiveParams::of(&after),
+                changes,
+            ));
+            now = after;
+        }
+    }
+    out
+}
+
+/// The event of one scheduled change (by pid 0: the schedule).
+pub fn schedule_event(epoch: u64, tick: u64, t_s: f64, change: &Change) -> OperatorEvent {
+    OperatorEvent {
+        epoch,
+        tick,
+        t_s,
+        old: change.old,
+        new: change.new,
+        latency_ns: 0,
+        kind: EventKind::Set as u32,
+        by_pid: 0,
+        by_uid: 0,
+        key_len: 0,
+        key: [0; KEY_TEXT],
+    }
+    .with_key(change.key)
 }
 
 /// Runs controller and plant in this process for the configured duration, keeping
@@ -49,16 +91,44 @@ pub fn run_inprocess_streaming(
     let mut faults = Faults::default();
     let halt = AtomicBool::new(false);
     let mut halted = false;
-    let end = closed_loop(
+    let planned = schedule(config);
+    let mut next = 0;
+    let changed = Cell::new(None::<(usize, usize)>);
+    let reference = Cell::new(config.reference);
+    let mut operator_events = Vec::new();
+    let end = closed_loop_with(
         &mut plant,
         &mut control,
         &halt,
+        |k, control| {
+            // A tick boundary: the scheduled changes due take effect before the law takes
+            // tick k's state, as the daemon applies an operator's.
+            let from = next;
+            while planned.get(next).is_some_and(|(at, _, _)| *at <= k) {
+                let (_, params, _) = &planned[next];
+                params.apply(control);
+                reference.set(params.reference());
+                next += 1;
+            }
+            if next > from {
+                changed.set(Some((from, next)));
+            }
+        },
         |sample, answer, settled| {
             // The law computed xd at this tick's t from the same reference: re-use it.
             let xd = match answer {
                 Some(o) => o.xd,
-                None => config.reference.at(sample.t).xd,
+                None => reference.get().at(sample.t).xd,
             };
+            let mut operator_bit = 0;
+            if let Some((from, to)) = changed.take() {
+                operator_bit = flags::OPERATOR;
+                for (_, _, changes) in &planned[from..to] {
+                    for c in changes {
+                        operator_events.push(schedule_event(0, sample.k, sample.t, c));
+                    }
+                }
+            }
             let row = Row {
                 epoch: 0,
                 k: sample.k,
@@ -77,7 +147,9 @@ pub fn run_inprocess_streaming(
                 u_applied: settled.applied.u,
                 f: sample.f,
                 g: sample.g,
-                flags: ControlTick::<AnyController>::flags_of(answer) | settled.flags,
+                flags: ControlTick::<AnyController>::flags_of(answer)
+                    | settled.flags
+                    | operator_bit,
             };
             faults.count_row(&row);
             if !on_row(&row) {
@@ -114,5 +186,6 @@ pub fn run_inprocess_streaming(
         fallen_at,
         interrupted,
         halted,
+        operator_events,
     })
 }

@@ -10,7 +10,8 @@
 //! - [`plots`], [`recording`], [`report_md`]: the PNG figures, `recording.mcap` and
 //!   `report.md`;
 //! - [`stream`]: a run's files written as it goes, in bounded memory;
-//! - [`compare`], [`watch`], [`tune`]: `afsmc compare`, `afsmc watch` and `afsmc tune`.
+//! - [`compare`], [`watch`], [`tune`]: `afsmc compare`, `afsmc watch` and `afsmc tune`;
+//! - [`operate`]: the operator's commands to a running instance (`afsmc set`, `stop`, …).
 //!
 //! ```
 //! use std::sync::atomic::AtomicBool;
@@ -25,6 +26,7 @@ pub mod compare;
 pub mod inprocess;
 pub mod launcher;
 pub mod metrics;
+pub mod operate;
 pub mod plots;
 pub mod record;
 pub mod recording;

@@ -43,6 +43,6 @@ pub use pendulum::{
 };
 pub use reference::{Reference, ReferencePoint};
 pub use tick::{
-    closed_loop, CommandLimits, ControlOutput, ControlTick, Controller, Due, LoopEnd, Observation,
-    PlantTick, Settled,
+    closed_loop, closed_loop_with, CommandLimits, ControlOutput, ControlTick, Controller, Due,
+    LoopEnd, Observation, PlantTick, Settled,
 };

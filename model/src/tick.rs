@@ -57,6 +57,9 @@ pub trait Controller {
 
     /// Forgets what was learned: the adaptive parameters back to their initial values.
     fn reset(&mut self) {}
+
+    /// A command `u` was sent that this law did not compute (an estop's safe value).
+    fn note_sent(&mut self, _u: f64) {}
 }
 
 /// The actuator's limits every command that leaves the controller obeys, whatever the
@@ -155,6 +158,21 @@ impl<C: Controller> ControlTick<C> {
 
     pub fn command_limits(&self) -> &CommandLimits {
         &self.command_limits
+    }
+
+    /// New command limits from the next step on (a live change); the last command sent
+    /// is kept, so the rate limit goes on from it.
+    pub fn set_command_limits(&mut self, command_limits: CommandLimits) {
+        self.command_limits = command_limits;
+    }
+
+    /// A command was sent that the law did not compute (the safe value of an estop): the
+    /// rate limit goes on from it, and the law learns it was the last one.
+    pub fn note_sent(&mut self, u: f64) {
+        if u.is_finite() {
+            self.last_u = Some(u);
+            self.law.note_sent(u);
+        }
     }
 
     /// Answers the state (x1, x2) of tick `k`: the law's output, or `None` when the sample
@@ -368,12 +386,25 @@ pub fn closed_loop<C: Controller>(
     plant: &mut PlantTick,
     control: &mut ControlTick<C>,
     stop: &AtomicBool,
+    on_tick: impl FnMut(&PlantSample, Option<&ControlOutput>, &Settled),
+) -> LoopEnd {
+    closed_loop_with(plant, control, stop, |_, _| {}, on_tick)
+}
+
+/// [`closed_loop`] with `before_tick(k, control)` called at each tick boundary, before
+/// the controller takes tick k's state: where scheduled live changes are applied.
+pub fn closed_loop_with<C: Controller>(
+    plant: &mut PlantTick,
+    control: &mut ControlTick<C>,
+    stop: &AtomicBool,
+    mut before_tick: impl FnMut(u64, &mut ControlTick<C>),
     mut on_tick: impl FnMut(&PlantSample, Option<&ControlOutput>, &Settled),
 ) -> LoopEnd {
     for k in 0..=plant.last_tick() {
         if stop.load(Ordering::Relaxed) {
             return LoopEnd::Interrupted(k);
         }
+        before_tick(k, control);
         let sample = plant.sample();
         let [x1, x2] = sample.measured;
         let answer = control.answer(k, x1, x2);

@@ -45,6 +45,55 @@ enum Command {
     Compare(CompareArgs),
     /// Show a running instance live in the terminal (read-only: it publishes nothing).
     Watch(WatchArgs),
+    /// Change keys of a running instance at one tick, keeping its adaptation (`afsmc
+    /// params` lists the keys that can change live).
+    Set(SetArgs),
+    /// Print the values in force of a running instance's live keys.
+    Get(GetArgs),
+    /// Print every key of a running instance that can change live, with its value.
+    Params(OperatorArgs),
+    /// Stop a running instance cleanly: the run ends at the next tick and its report is
+    /// written, as on Ctrl-C.
+    Stop(OperatorArgs),
+    /// Put a running instance's controller into its safe state at the next tick
+    /// (u = controller.safe-u, the adaptation frozen), held until `afsmc resume`.
+    Estop(OperatorArgs),
+    /// Leave an estop: the controller steps its law again, from the adaptation it kept.
+    Resume(OperatorArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct OperatorArgs {
+    /// The running instance (the `--instance` of its `afsmc run`).
+    #[arg(long, value_name = "NAME")]
+    instance: String,
+    /// How long to wait for the controller's answer (s).
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    timeout_s: f64,
+}
+
+#[derive(clap::Args, Debug)]
+struct SetArgs {
+    #[command(flatten)]
+    target: OperatorArgs,
+    /// KEY=VALUE pairs, e.g. controller.k1=4.5 reference.amplitude-rad=0.2; checked as
+    /// the configuration file is, all taking effect at the same tick.
+    #[arg(required = true, num_args = 1.., value_name = "KEY=VALUE")]
+    pairs: Vec<String>,
+    /// Take effect at this tick (the first accepted state with seq ≥ it), not the next
+    /// one; a tick already run is refused. The answer comes when it has taken effect
+    /// (raise --timeout-s to wait for a tick far ahead).
+    #[arg(long, value_name = "TICK")]
+    at_tick: Option<u64>,
+}
+
+#[derive(clap::Args, Debug)]
+struct GetArgs {
+    #[command(flatten)]
+    target: OperatorArgs,
+    /// The keys to print (default: every live key).
+    #[arg(value_name = "KEY")]
+    keys: Vec<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -276,6 +325,33 @@ fn main() -> ExitCode {
         Command::Tune(args) => tune_command(args),
         Command::Compare(args) => compare_command(args),
         Command::Watch(args) => watch_command(args),
+        Command::Set(args) => {
+            let text = args.pairs.join("\n");
+            operator_command(
+                &args.target,
+                afsmc_common::operator::Command::Set,
+                &text,
+                args.at_tick,
+            )
+        }
+        Command::Get(args) => operator_command(
+            &args.target,
+            afsmc_common::operator::Command::Get,
+            &args.keys.join("\n"),
+            None,
+        ),
+        Command::Params(args) => {
+            operator_command(&args, afsmc_common::operator::Command::Params, "", None)
+        }
+        Command::Stop(args) => {
+            operator_command(&args, afsmc_common::operator::Command::Stop, "", None)
+        }
+        Command::Estop(args) => {
+            operator_command(&args, afsmc_common::operator::Command::Estop, "", None)
+        }
+        Command::Resume(args) => {
+            operator_command(&args, afsmc_common::operator::Command::Resume, "", None)
+        }
     };
     match result {
         Ok(code) => code,
@@ -289,6 +365,41 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+/// One operator command to a running instance: prints its answer; exit 2 when it was
+/// refused (a bad value, a key that cannot change live), 1 when nothing answered.
+fn operator_command(
+    target: &OperatorArgs,
+    command: afsmc_common::operator::Command,
+    text: &str,
+    at_tick: Option<u64>,
+) -> anyhow::Result<ExitCode> {
+    use afsmc_common::operator::Outcome;
+    check_instance_name(&target.instance).map_err(usage)?;
+    if !(target.timeout_s.is_finite() && target.timeout_s > 0.0 && target.timeout_s <= 86_400.0) {
+        return Err(usage(
+            "--timeout-s: a number of seconds > 0 and at most 86400",
+        ));
+    }
+    if command == afsmc_common::operator::Command::Set {
+        // The form is checked here; the values by the controller, against what is in force.
+        afsmc_config::live::parse_pairs(text.lines()).map_err(usage)?;
+    }
+    let answer = afsmc_launcher::operate::send(
+        &target.instance,
+        command,
+        text,
+        at_tick,
+        std::time::Duration::from_secs_f64(target.timeout_s),
+    )?;
+    let said = answer.describe(command, &target.instance, None);
+    if answer.outcome == Outcome::Refused {
+        eprintln!("afsmc {}: {said}", command.name());
+        return Ok(ExitCode::from(2));
+    }
+    println!("{said}");
+    Ok(ExitCode::SUCCESS)
 }
 
 fn usage(e: impl std::fmt::Display) -> anyhow::Error {

@@ -1,0 +1,492 @@
+//! The operator's commands (docs/wire.md §10), served by a thread of the controller beside
+//! the loop. The thread answers requests, checks every change as the configuration file
+//! is checked, and stages what the loop must do; the loop takes what is due at a tick
+//! boundary, with one atomic load per tick when nothing is staged and no allocation or
+//! wait ever (a `try_lock` the command thread holds for microseconds). The thread then
+//! publishes the events and answers with the tick the command took effect at.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use afsmc_common::iox::{self, IpcError};
+use afsmc_common::operator::{
+    self, Command, EventKind, OperatorEvent, OperatorRequest, OperatorResponse, Outcome, NEXT_TICK,
+};
+use afsmc_config::live::{self, Change, LIVE_KEYS};
+use afsmc_config::Config;
+
+use crate::law::LiveParams;
+
+/// What the loop does at a tick boundary.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Action {
+    /// New values of the live keys.
+    Retune(LiveParams),
+    /// The run is to end: recorded (the launcher ends it).
+    Stop,
+    /// The safe state from this tick on, until `Resume`.
+    Estop,
+    Resume,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Staged {
+    id: u64,
+    /// Due at the first tick ≥ this.
+    at_tick: u64,
+    action: Action,
+    sent_ns: u64,
+}
+
+/// What the loop did with a staged action.
+#[derive(Clone, Copy, Debug)]
+struct Done {
+    id: u64,
+    epoch: u64,
+    tick: u64,
+    t_s: f64,
+    latency_ns: u64,
+}
+
+/// Staged actions and their results, at most this many of each at once.
+const SLOTS: usize = 64;
+
+#[derive(Debug, Default)]
+struct Slots {
+    /// In the order they fall due.
+    staged: Vec<Staged>,
+    done: Vec<Done>,
+}
+
+/// What the loop and the command thread share.
+#[derive(Debug)]
+pub struct Shared {
+    pending: AtomicBool,
+    slots: Mutex<Slots>,
+    /// The last tick the loop took (and its epoch), for `get` and for refusing a tick
+    /// already passed.
+    last_tick: AtomicU64,
+    ticked: AtomicBool,
+}
+
+impl Shared {
+    fn new() -> Self {
+        Self {
+            pending: AtomicBool::new(false),
+            slots: Mutex::new(Slots {
+                staged: Vec::with_capacity(SLOTS),
+                done: Vec::with_capacity(SLOTS),
+            }),
+            last_tick: AtomicU64::new(0),
+            ticked: AtomicBool::new(false),
+        }
+    }
+}
+
+/// The loop's side.
+#[derive(Clone, Debug)]
+pub struct LoopSide {
+    shared: Arc<Shared>,
+}
+
+impl LoopSide {
+    /// At the boundary of tick `tick`: calls `act` for every staged action due (in the
+    /// order staged) and returns whether any was. Allocation-free; never waits (a staged
+    /// action the command thread is still writing is taken at the next tick).
+    #[inline]
+    pub fn at_tick(&self, epoch: u64, tick: u64, t_s: f64, mut act: impl FnMut(Action)) -> bool {
+        self.shared.last_tick.store(tick, Ordering::Relaxed);
+        self.shared.ticked.store(true, Ordering::Relaxed);
+        if !self.shared.pending.load(Ordering::Acquire) {
+            return false;
+        }
+        let Ok(mut slots) = self.shared.slots.try_lock() else {
+            return false;
+        };
+        let now = iox::monotonic_ns();
+        let mut any = false;
+        while slots.staged.first().is_some_and(|s| s.at_tick <= tick) {
+            let s = slots.staged.remove(0);
+            act(s.action);
+            any = true;
+            if slots.done.len() < SLOTS {
+                slots.done.push(Done {
+                    id: s.id,
+                    epoch,
+                    tick,
+                    t_s,
+                    latency_ns: if s.sent_ns == 0 {
+                        0
+                    } else {
+                        now.saturating_sub(s.sent_ns)
+                    },
+                });
+            }
+        }
+        self.shared
+            .pending
+            .store(!slots.staged.is_empty(), Ordering::Release);
+        any
+    }
+}
+
+/// A request taken and staged, waiting for its tick.
+struct InFlight {
+    id: u64,
+    request: Option<Active>,
+    command: Command,
+    by_pid: u32,
+    by_uid: u32,
+    changes: Vec<Change>,
+    config_after: Option<Config>,
+    taken_at: Instant,
+    queued_answered: bool,
+}
+
+/// Starts the command thread for `instance`; the loop gets its side. The thread ends when
+/// `stop` is raised. A thread that cannot open the services logs why and ends: the loop
+/// runs on without commands.
+pub fn start(
+    instance: &str,
+    config: &Config,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<(LoopSide, std::thread::JoinHandle<()>)> {
+    let shared = Arc::new(Shared::new());
+    let side = LoopSide {
+        shared: Arc::clone(&shared),
+    };
+    let (instance, config) = (instance.to_string(), config.clone());
+    let handle = std::thread::Builder::new()
+        .name("operator".into())
+        .spawn(move || {
+            if let Err(e) = serve(&instance, config, &shared, &stop) {
+                tracing::error!(
+                    "the operator's commands are not served: {:#}",
+                    anyhow_like(&e)
+                );
+            }
+        })?;
+    Ok((side, handle))
+}
+
+fn anyhow_like(e: &IpcError) -> String {
+    let mut s = e.to_string();
+    let mut source = std::error::Error::source(e);
+    while let Some(cause) = source {
+        s.push_str(": ");
+        s.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    s
+}
+
+/// How long a staged command may wait for a tick before the sender is told it is queued.
+const QUEUED_AFTER: Duration = Duration::from_secs(1);
+
+fn serve(
+    instance: &str,
+    config: Config,
+    shared: &Shared,
+    stop: &AtomicBool,
+) -> Result<(), IpcError> {
+    let node = iox::create_node(&format!("controller-operator-{instance}"))?;
+    let commands = operator::open_commands(&node, instance)?;
+    let events = operator::open_events(&node, instance)?;
+    let server = operator::server(&commands, instance)?;
+    let event_publisher = iox::publisher(&events, &operator::events_service(instance))?;
+    let events_name = operator::events_service(instance);
+    let period_ns = config.timing.period_ns;
+
+    // The configuration in force, and the one every staged change leads to.
+    let mut in_force = config.clone();
+    let mut latest = config.clone();
+    let mut next_id = 1u64;
+    let mut in_flight: Vec<InFlight> = Vec::new();
+
+    // The configuration's schedule, staged at once (checked with the file).
+    for entry in &config.schedule {
+        let Ok((after, changes)) = live::apply(&latest, &entry.pairs()) else {
+            continue;
+        };
+        let id = next_id;
+        next_id += 1;
+        stage(
+            shared,
+            Staged {
+                id,
+                at_tick: entry.tick(period_ns),
+                action: Action::Retune(LiveParams::of(&after)),
+                sent_ns: 0,
+            },
+        );
+        latest = after.clone();
+        in_flight.push(InFlight {
+            id,
+            request: None,
+            command: Command::Set,
+            by_pid: 0,
+            by_uid: 0,
+            changes,
+            config_after: Some(after),
+            taken_at: Instant::now(),
+            queued_answered: true,
+        });
+    }
+
+    while !stop.load(Ordering::Relaxed) {
+        // New requests.
+        while let Ok(Some(active)) = server.receive() {
+            let req: OperatorRequest = *active.payload();
+            let last_tick = shared.last_tick.load(Ordering::Relaxed);
+            let answer_now = |active: &Active, outcome, text: &str| {
+                respond(active, OperatorResponse::new(outcome, last_tick, 0, text));
+            };
+            let Some(command) = Command::from_code(req.command) else {
+                answer_now(&active, Outcome::Refused, "an unknown command code");
+                continue;
+            };
+            match command {
+                Command::Get => {
+                    let text = get_text(&in_force, req.text());
+                    let outcome = if text.is_ok() {
+                        Outcome::Done
+                    } else {
+                        Outcome::Refused
+                    };
+                    answer_now(&active, outcome, &text.unwrap_or_else(|e| e));
+                }
+                Command::Params => answer_now(&active, Outcome::Done, &params_text(&in_force)),
+                Command::Set | Command::Stop | Command::Estop | Command::Resume => {
+                    if in_flight.len() >= SLOTS {
+                        answer_now(
+                            &active,
+                            Outcome::Refused,
+                            "too many commands wait for their tick; try again",
+                        );
+                        continue;
+                    }
+                    let at_tick = if req.at_tick == NEXT_TICK {
+                        0
+                    } else {
+                        req.at_tick
+                    };
+                    if req.at_tick != NEXT_TICK
+                        && shared.ticked.load(Ordering::Relaxed)
+                        && req.at_tick <= last_tick
+                    {
+                        answer_now(
+                            &active,
+                            Outcome::Refused,
+                            &format!(
+                                "tick {} has already run (the run is at tick {last_tick})",
+                                req.at_tick
+                            ),
+                        );
+                        continue;
+                    }
+                    let (action, changes, after) = if command == Command::Set {
+                        let pairs = match live::parse_pairs(req.text().lines()) {
+                            Ok(p) => p,
+                            Err(e) => {
+                                answer_now(&active, Outcome::Refused, &e.to_string());
+                                continue;
+                            }
+                        };
+                        match live::apply(&latest, &pairs) {
+                            Ok((after, changes)) => {
+                                (Action::Retune(LiveParams::of(&after)), changes, Some(after))
+                            }
+                            Err(e) => {
+                                answer_now(&active, Outcome::Refused, &e.to_string());
+                                continue;
+                            }
+                        }
+                    } else {
+                        let action = match command {
+                            Command::Stop => Action::Stop,
+                            Command::Estop => Action::Estop,
+                            _ => Action::Resume,
+                        };
+                        (action, Vec::new(), None)
+                    };
+                    let id = next_id;
+                    next_id += 1;
+                    if let Some(after) = &after {
+                        latest = after.clone();
+                    }
+                    stage(
+                        shared,
+                        Staged {
+                            id,
+                            at_tick,
+                            action,
+                            sent_ns: req.sent_ns,
+                        },
+                    );
+                    in_flight.push(InFlight {
+                        id,
+                        request: Some(active),
+                        command,
+                        by_pid: req.client_pid,
+                        by_uid: req.client_uid,
+                        changes,
+                        config_after: after,
+                        taken_at: Instant::now(),
+                        queued_answered: false,
+                    });
+                }
+            }
+        }
+
+        // What the loop did.
+        let done: Vec<Done> = match shared.slots.lock() {
+            Ok(mut slots) => slots.done.drain(..).collect(),
+            Err(_) => Vec::new(),
+        };
+        for d in done {
+            let Some(i) = in_flight.iter().position(|f| f.id == d.id) else {
+                continue;
+            };
+            let f = in_flight.remove(i);
+            let event = OperatorEvent {
+                epoch: d.epoch,
+                tick: d.tick,
+                t_s: d.t_s,
+                old: f64::NAN,
+                new: f64::NAN,
+                latency_ns: d.latency_ns,
+                kind: EventKind::Set as u32,
+                by_pid: f.by_pid,
+                by_uid: f.by_uid,
+                key_len: 0,
+                key: [0; operator::KEY_TEXT],
+            };
+            let mut text = String::new();
+            if f.command == Command::Set {
+                for c in &f.changes {
+                    let e = OperatorEvent {
+                        old: c.old,
+                        new: c.new,
+                        ..event
+                    }
+                    .with_key(c.key);
+                    let _ = iox::send(&event_publisher, e, &events_name);
+                    text.push_str(&format!("{} {} → {}\n", c.key, c.old, c.new));
+                }
+                if let Some(after) = f.config_after {
+                    in_force = after;
+                }
+            } else {
+                let kind = match f.command {
+                    Command::Stop => EventKind::Stop,
+                    Command::Estop => EventKind::Estop,
+                    _ => EventKind::Resume,
+                };
+                let e = OperatorEvent {
+                    kind: kind as u32,
+                    ..event
+                }
+                .with_key(kind.name());
+                let _ = iox::send(&event_publisher, e, &events_name);
+                text.push_str(match f.command {
+                    Command::Stop => "the run stops (the launcher ends it and writes the report)\n",
+                    Command::Estop => "the controller holds its safe state until `afsmc resume`\n",
+                    _ => "the controller steps its law again, from the kept θ\n",
+                });
+            }
+            tracing::info!(
+                tick = d.tick,
+                latency_us = d.latency_ns as f64 / 1e3,
+                by = event.by(),
+                "{}: {}",
+                f.command.name(),
+                text.trim_end().replace('\n', ", ")
+            );
+            if let Some(active) = &f.request {
+                respond(
+                    active,
+                    OperatorResponse::new(Outcome::Done, d.tick, d.latency_ns, &text),
+                );
+            }
+        }
+
+        // Staged, but no tick ran for a while: say so (once), and keep it staged.
+        let last_tick = shared.last_tick.load(Ordering::Relaxed);
+        for f in &mut in_flight {
+            if !f.queued_answered && f.taken_at.elapsed() >= QUEUED_AFTER {
+                if let Some(active) = f.request.take() {
+                    f.queued_answered = true;
+                    respond(
+                        &active,
+                        OperatorResponse::new(
+                            Outcome::Queued,
+                            last_tick,
+                            0,
+                            "taken; it takes effect at its tick (the last tick run is the one \
+                             given)",
+                        ),
+                    );
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    Ok(())
+}
+
+fn stage(shared: &Shared, staged: Staged) {
+    if let Ok(mut slots) = shared.slots.lock() {
+        // In the order they fall due; equal ticks in the order taken.
+        let at = slots
+            .staged
+            .iter()
+            .position(|s| s.at_tick > staged.at_tick)
+            .unwrap_or(slots.staged.len());
+        slots.staged.insert(at, staged);
+        shared.pending.store(true, Ordering::Release);
+    }
+}
+
+use afsmc_common::operator::ActiveRequest as Active;
+
+fn respond(active: &Active, response: OperatorResponse) {
+    // A sender that left is no error of ours.
+    let _ = active.send_copy(response);
+}
+
+/// `key = value` lines of the keys asked (every live key when none).
+fn get_text(config: &Config, asked: &str) -> Result<String, String> {
+    let keys: Vec<&str> = asked
+        .lines()
+        .map(str::trim)
+        .filter(|k| !k.is_empty())
+        .collect();
+    let keys: Vec<&str> = if keys.is_empty() {
+        LIVE_KEYS.iter().map(|k| k.key).collect()
+    } else {
+        keys
+    };
+    let mut out = String::new();
+    for key in keys {
+        match live::value_of(config, key) {
+            Some(v) => out.push_str(&format!("{key} = {v}\n")),
+            None if live::is_live(key) => return Err(format!("`{key}` has no value")),
+            None => {
+                return Err(format!(
+                    "`{key}` is not a key that can change live (`afsmc params` lists them)"
+                ))
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn params_text(config: &Config) -> String {
+    let mut out = String::new();
+    for k in LIVE_KEYS {
+        let v = live::value_of(config, k.key).unwrap_or(f64::NAN);
+        out.push_str(&format!("{} = {v}\t# {}\n", k.key, k.what));
+    }
+    out
+}
