@@ -300,6 +300,29 @@ pub fn events_service(instance: &str) -> String {
     format!("afsmc/{instance}/operator/events")
 }
 
+/// The event service a client notifies after each request, so the controller's command
+/// thread sleeps until there is one (no polling while nobody operates).
+pub fn wake_service(instance: &str) -> String {
+    format!("afsmc/{instance}/operator/wake")
+}
+
+/// Opens (or creates) the instance's wake-up event service.
+pub fn open_wake(
+    node: &Node<ipc::Service>,
+    instance: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    let name = wake_service(instance);
+    let service = node
+        .service_builder(&iox::service_name(&name)?)
+        .event()
+        .max_notifiers(MAX_CLIENTS)
+        .max_listeners(1)
+        .open_or_create()
+        .map_err(|e| IpcError::service(&name, e))?;
+    iox::guard_shared_memory()?;
+    Ok(service)
+}
+
 /// Clients that may be connected at once (operators, `afsmc watch` prompts, scripts).
 pub const MAX_CLIENTS: usize = 16;
 /// Events a subscriber keeps (and a late one is given: the newest of them).
@@ -399,48 +422,94 @@ pub enum OperatorError {
     NoAnswer { instance: String, waited_s: f64 },
 }
 
+/// An operator's connection to one instance: its own node, the command service and a
+/// client, kept for as many requests as needed.
+#[allow(missing_debug_implementations)]
+pub struct OperatorClient {
+    instance: String,
+    client: Client<ipc::Service, OperatorRequest, (), OperatorResponse, ()>,
+    service: RequestResponseService<ipc::Service, OperatorRequest, (), OperatorResponse, ()>,
+    wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    _wake_service: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    // Declared last: dropped after the ports.
+    _node: Node<ipc::Service>,
+}
+
+impl OperatorClient {
+    /// Connects to `instance` as the node `operator-<pid>-<n>-<instance>`.
+    pub fn connect(instance: &str) -> Result<Self, OperatorError> {
+        static CONNECTIONS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = CONNECTIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let node = iox::create_node(&format!("operator-{}-{n}-{instance}", std::process::id()))?;
+        let service = open_commands(&node, instance)?;
+        if service.dynamic_config().number_of_servers() == 0 {
+            return Err(no_controller(instance));
+        }
+        let client = client(&service, instance)?;
+        let wake_service = open_wake(&node, instance)?;
+        let wake = iox::notifier(&wake_service, &self::wake_service(instance))?;
+        Ok(Self {
+            instance: instance.into(),
+            client,
+            service,
+            wake,
+            _wake_service: wake_service,
+            _node: node,
+        })
+    }
+
+    /// Sends `request` and waits up to `timeout` for its answer.
+    pub fn request(
+        &self,
+        request: OperatorRequest,
+        timeout: std::time::Duration,
+    ) -> Result<OperatorResponse, OperatorError> {
+        let name = command_service(&self.instance);
+        let pending = self
+            .client
+            .send_copy(request)
+            .map_err(|e| IpcError::transfer("send", &name, e))?;
+        if pending.number_of_server_connections() == 0 {
+            return Err(no_controller(&self.instance));
+        }
+        iox::notify(&self.wake, &wake_service(&self.instance))?;
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(response) = pending
+                .receive()
+                .map_err(|e| IpcError::transfer("receive", &name, e))?
+            {
+                return Ok(*response);
+            }
+            if std::time::Instant::now() >= deadline {
+                return Err(OperatorError::NoAnswer {
+                    instance: self.instance.clone(),
+                    waited_s: timeout.as_secs_f64(),
+                });
+            }
+            if self.service.dynamic_config().number_of_servers() == 0 {
+                return Err(no_controller(&self.instance));
+            }
+            std::thread::sleep(std::time::Duration::from_micros(100));
+        }
+    }
+}
+
+fn no_controller(instance: &str) -> OperatorError {
+    OperatorError::NoController {
+        instance: instance.into(),
+        service: command_service(instance),
+    }
+}
+
 /// Sends one request to the controller of `instance` and waits up to `timeout` for its
-/// answer. Opens its own node (named `operator-<pid>-<instance>`) and closes it after.
+/// answer, on a connection of its own.
 pub fn request(
     instance: &str,
     request: OperatorRequest,
     timeout: std::time::Duration,
 ) -> Result<OperatorResponse, OperatorError> {
-    let node = iox::create_node(&format!("operator-{}-{instance}", std::process::id()))?;
-    let service = open_commands(&node, instance)?;
-    let no_controller = || OperatorError::NoController {
-        instance: instance.into(),
-        service: command_service(instance),
-    };
-    if service.dynamic_config().number_of_servers() == 0 {
-        return Err(no_controller());
-    }
-    let client = client(&service, instance)?;
-    let pending = client
-        .send_copy(request)
-        .map_err(|e| IpcError::transfer("send", &command_service(instance), e))?;
-    if pending.number_of_server_connections() == 0 {
-        return Err(no_controller());
-    }
-    let deadline = std::time::Instant::now() + timeout;
-    loop {
-        if let Some(response) = pending
-            .receive()
-            .map_err(|e| IpcError::transfer("receive", &command_service(instance), e))?
-        {
-            return Ok(*response);
-        }
-        if std::time::Instant::now() >= deadline {
-            return Err(OperatorError::NoAnswer {
-                instance: instance.into(),
-                waited_s: timeout.as_secs_f64(),
-            });
-        }
-        if service.dynamic_config().number_of_servers() == 0 {
-            return Err(no_controller());
-        }
-        std::thread::sleep(std::time::Duration::from_micros(200));
-    }
+    OperatorClient::connect(instance)?.request(request, timeout)
 }
 
 #[cfg(test)]

@@ -333,6 +333,10 @@ pub fn run(
             tick.note_sent(live.safe_u);
             status.answered += 1;
             status.safe_controls += 1;
+            // The reference goes on (the tracking error is that of the safe value); the
+            // law's quantities were not computed.
+            row.xd_rad = live.reference().at(sample.t_s).xd;
+            row.e_rad = row.xd_rad - sample.x1_rad;
             row.u = live.safe_u;
             row.flags = flags::ESTOP | if changed { flags::OPERATOR } else { 0 };
             if !port.publish_telemetry(row, lockstep, telemetry_wait, stop)? {

@@ -195,6 +195,8 @@ fn serve(
     let events = operator::open_events(&node, instance)?;
     let server = operator::server(&commands, instance)?;
     let event_publisher = iox::publisher(&events, &operator::events_service(instance))?;
+    let wake = operator::open_wake(&node, instance)?;
+    let wake_listener = iox::listener(&wake, &operator::wake_service(instance))?;
     let events_name = operator::events_service(instance);
     let period_ns = config.timing.period_ns;
 
@@ -430,7 +432,14 @@ fn serve(
                 }
             }
         }
-        std::thread::sleep(Duration::from_micros(500));
+        // A sender waits for its tick: look again soon. Else sleep until a client wakes us
+        // (or now and then: the stop flag, and scheduled changes' events, which may wait).
+        if in_flight.iter().any(|f| f.request.is_some()) {
+            let _ = iox::wait_for_event(&wake_listener, Duration::from_micros(200));
+        } else {
+            let _ = iox::wait_for_event(&wake_listener, Duration::from_millis(100));
+        }
+        iox::drain(&wake_listener);
     }
     Ok(())
 }

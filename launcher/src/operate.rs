@@ -2,9 +2,14 @@
 //! `estop`, `resume`) and from `afsmc watch`'s prompt: one request to the instance's
 //! controller (docs/wire.md §10), its answer in words.
 
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
-use afsmc_common::operator::{self, Command, OperatorError, OperatorRequest, Outcome, NEXT_TICK};
+use afsmc_common::iox;
+use afsmc_common::operator::{
+    self, Command, OperatorClient, OperatorError, OperatorRequest, Outcome, NEXT_TICK,
+};
 use afsmc_common::time::tick_time_s;
 
 /// What a command came back with.
@@ -67,4 +72,109 @@ pub fn send(
         latency_ns: response.latency_ns,
         text: response.text().to_string(),
     })
+}
+
+/// An operator sending `get` requests at a fixed rate, from a thread of its own (`afsmc
+/// soak --operator-gets-per-s`): what the command service costs the loop is then in the
+/// soak's own loop/probe figures.
+#[derive(Debug)]
+pub struct GetLoad {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<GetLoadResult>,
+    rate_hz: f64,
+}
+
+/// What a [`GetLoad`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GetLoadResult {
+    pub rate_hz: f64,
+    pub answered: u64,
+    pub failed: u64,
+    /// Request sent → answer received (µs): p50 and max.
+    pub round_trip_p50_us: f64,
+    pub round_trip_max_us: f64,
+    pub seconds: f64,
+}
+
+impl GetLoadResult {
+    pub fn describe(&self) -> String {
+        format!(
+            "Operator load: `get` sent at {} per second for {:.0} s: {} answered, {} failed; \
+             request → answer p50 {:.1} µs, max {:.1} µs.",
+            self.rate_hz,
+            self.seconds,
+            self.answered,
+            self.failed,
+            self.round_trip_p50_us,
+            self.round_trip_max_us
+        )
+    }
+}
+
+impl GetLoad {
+    /// Starts sending once `instance`'s controller serves (it is looked for every 100 ms).
+    pub fn start(instance: &str, rate_hz: f64) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (flag, instance) = (Arc::clone(&stop), instance.to_string());
+        let period = Duration::from_secs_f64(1.0 / rate_hz);
+        let thread = std::thread::spawn(move || {
+            let mut result = GetLoadResult {
+                rate_hz,
+                ..GetLoadResult::default()
+            };
+            let mut times = Vec::new();
+            let client = loop {
+                if flag.load(Ordering::Relaxed) {
+                    return result;
+                }
+                if let Ok(c) = OperatorClient::connect(&instance) {
+                    break c;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            };
+            let started = Instant::now();
+            let mut next = Instant::now();
+            while !flag.load(Ordering::Relaxed) {
+                let sent = iox::monotonic_ns();
+                let answer = OperatorRequest::new(Command::Get, "controller.k1", NEXT_TICK)
+                    .map_err(OperatorError::from)
+                    .and_then(|r| client.request(r, Duration::from_secs(1)));
+                match answer {
+                    Ok(_) => {
+                        result.answered += 1;
+                        times.push((iox::monotonic_ns() - sent) as f64 / 1e3);
+                    }
+                    Err(_) => result.failed += 1,
+                }
+                next += period;
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                } else {
+                    next = now;
+                }
+            }
+            result.seconds = started.elapsed().as_secs_f64();
+            times.sort_by(f64::total_cmp);
+            if let Some(max) = times.last() {
+                result.round_trip_max_us = *max;
+                result.round_trip_p50_us = times[times.len() / 2];
+            }
+            result
+        });
+        Self {
+            stop,
+            thread,
+            rate_hz,
+        }
+    }
+
+    /// Stops sending and says what was sent.
+    pub fn finish(self) -> GetLoadResult {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join().unwrap_or(GetLoadResult {
+            rate_hz: self.rate_hz,
+            ..GetLoadResult::default()
+        })
+    }
 }

@@ -1,11 +1,13 @@
-//! `afsmc watch --instance NAME`: a read-only live view of a running instance in the
-//! terminal (ratatui).
+//! `afsmc watch --instance NAME`: a live view of a running instance in the terminal
+//! (ratatui), with the operator's changes as they happen and a prompt to make one.
 //!
 //! It attaches one more subscriber to the instance's two telemetry services (they allow
-//! two: the launcher's and one watcher's) and to its status services, and publishes
-//! nothing, so the run goes on as if it were not there. The telemetry buffers hold over
-//! a minute at 1 kHz; the watcher drains them a few times a second. It says when the
-//! instance is not there, and when it has ended.
+//! two: the launcher's and one watcher's), to its status services and to its operator
+//! events, and publishes nothing on them, so the run goes on as if it were not there.
+//! The telemetry buffers hold over a minute at 1 kHz; the watcher drains them a few times
+//! a second. It says when the instance is not there, and when it has ended. The `s` key
+//! opens a prompt whose `KEY=VALUE…` line goes to the controller as `afsmc set` would
+//! send it (docs/wire.md §10).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::flags;
 use afsmc_common::iox::{self, IpcError};
+use afsmc_common::operator::{self, Command, EventKind, OperatorEvent};
 use afsmc_common::services::ObserverPort;
 use afsmc_common::wire::{
     ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
@@ -140,7 +143,16 @@ pub struct WatchState {
     /// Set when the instance is seen to have ended, with the reason.
     pub ended: Option<String>,
     last_data: Option<Instant>,
+    /// The operator's changes and commands, newest last, in words.
+    pub events: VecDeque<String>,
+    /// The `set` prompt's line while it is open.
+    pub prompt: Option<String>,
+    /// What the last command from the prompt came back with.
+    pub answer: Option<String>,
 }
+
+/// Events the view keeps.
+const EVENTS_SHOWN: usize = 4;
 
 #[derive(Clone, Copy, Debug)]
 struct PlantPoint {
@@ -178,6 +190,32 @@ impl WatchState {
             min_g_hat: f64::INFINITY,
             ended: None,
             last_data: None,
+            events: VecDeque::new(),
+            prompt: None,
+            answer: None,
+        }
+    }
+
+    /// An operator's change or command, as it happened.
+    pub fn operator_event(&mut self, e: &OperatorEvent) {
+        let what = match EventKind::from_code(e.kind) {
+            Some(EventKind::Set) => format!("{} {} → {}", e.key(), fmt(e.old), fmt(e.new)),
+            Some(kind) => kind.name().to_string(),
+            None => format!("event {}", e.kind),
+        };
+        let latency = if e.by_pid == 0 {
+            String::new()
+        } else {
+            format!(", {:.1} ms after it was sent", e.latency_ns as f64 / 1e6)
+        };
+        self.events.push_back(format!(
+            "tick {} (t = {:.3} s): {what}, by {}{latency}",
+            e.tick,
+            e.t_s,
+            e.by()
+        ));
+        while self.events.len() > EVENTS_SHOWN {
+            self.events.pop_front();
         }
     }
 
@@ -395,11 +433,12 @@ fn axis_labels(b: [f64; 2]) -> Vec<Span<'static>> {
 
 /// Draws the whole view.
 pub fn render(frame: &mut Frame, state: &WatchState) {
-    let [header, top, middle, bottom, footer] = Layout::vertical([
+    let [header, top, middle, bottom, operator_area, footer] = Layout::vertical([
         Constraint::Length(2),
         Constraint::Min(8),
         Constraint::Min(8),
         Constraint::Length(7),
+        Constraint::Length(EVENTS_SHOWN as u16 + 3),
         Constraint::Length(1),
     ])
     .areas(frame.area());
@@ -509,11 +548,111 @@ pub fn render(frame: &mut Frame, state: &WatchState) {
     frame.render_widget(control, middle);
 
     render_numbers(frame, bottom, state);
+    let mut lines: Vec<Line> = if state.events.is_empty() {
+        vec![Line::from("no change since attaching")]
+    } else {
+        state
+            .events
+            .iter()
+            .map(|e| Line::from(e.as_str()))
+            .collect()
+    };
+    if let Some(answer) = &state.answer {
+        lines.push(Line::styled(
+            answer.as_str(),
+            Style::default().fg(Color::Yellow),
+        ));
+    }
     frame.render_widget(
-        Paragraph::new("q or Esc: quit · read-only: this view publishes nothing to the run")
-            .style(Style::default().fg(Color::DarkGray)),
-        footer,
+        Paragraph::new(lines).block(Block::bordered().title(
+            " operator: changes and commands as they take effect (afsmc set, stop, estop, resume) ",
+        )),
+        operator_area,
     );
+    match &state.prompt {
+        Some(line) => frame.render_widget(
+            Paragraph::new(format!("set> {line}█   (Enter: send · Esc: cancel)")).style(
+                Style::default()
+                    .fg(Color::White)
+                    .add_modifier(Modifier::BOLD),
+            ),
+            footer,
+        ),
+        None => frame.render_widget(
+            Paragraph::new(
+                "s: set a key (e.g. controller.k1=4) · q or Esc: quit · telemetry is only read",
+            )
+            .style(Style::default().fg(Color::DarkGray)),
+            footer,
+        ),
+    }
+}
+
+/// What a key does in the view.
+#[derive(Clone, Debug, PartialEq)]
+enum KeyAction {
+    None,
+    Quit,
+    /// The prompt's line, to send as `afsmc set`.
+    Send(String),
+}
+
+/// A key press: the prompt takes every key while it is open.
+fn on_key(state: &mut WatchState, code: KeyCode, modifiers: KeyModifiers) -> KeyAction {
+    let ctrl_c = code == KeyCode::Char('c') && modifiers.contains(KeyModifiers::CONTROL);
+    if ctrl_c {
+        return KeyAction::Quit;
+    }
+    if let Some(line) = &mut state.prompt {
+        match code {
+            KeyCode::Esc => state.prompt = None,
+            KeyCode::Enter => {
+                let line = line.trim().to_string();
+                state.prompt = None;
+                if !line.is_empty() {
+                    return KeyAction::Send(line);
+                }
+            }
+            KeyCode::Backspace => {
+                line.pop();
+            }
+            KeyCode::Char(c) if line.len() < 512 => line.push(c),
+            _ => {}
+        }
+        return KeyAction::None;
+    }
+    match code {
+        KeyCode::Char('q') | KeyCode::Esc => KeyAction::Quit,
+        KeyCode::Char('s') => {
+            state.prompt = Some(String::new());
+            state.answer = None;
+            KeyAction::None
+        }
+        _ => KeyAction::None,
+    }
+}
+
+/// Sends the prompt's `KEY=VALUE…` line as `afsmc set` does; the answer in one line.
+fn send_set(instance: &str, line: &str) -> String {
+    let pairs: Vec<&str> = line.split_whitespace().collect();
+    if let Err(e) = afsmc_config::live::parse_pairs(pairs.iter().copied()) {
+        return format!("set {line}: {e}");
+    }
+    match crate::operate::send(
+        instance,
+        Command::Set,
+        &pairs.join("\n"),
+        None,
+        Duration::from_secs(5),
+    ) {
+        Ok(answer) => format!(
+            "set {line}: {}",
+            answer
+                .describe(Command::Set, instance, None)
+                .replace('\n', ";")
+        ),
+        Err(e) => format!("set {line}: {e}"),
+    }
 }
 
 fn render_numbers(frame: &mut Frame, area: Rect, state: &WatchState) {
@@ -619,6 +758,13 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
     let controller_rx = &observer.controller_telemetry;
     let plant_status_rx = &observer.plant_status;
     let controller_status_rx = &observer.controller_status;
+    // The operator's events (a late watcher is given the recent ones).
+    let events_service = operator::open_events(observer.services.node(), instance)?;
+    let events_rx = iox::subscriber(
+        &events_service,
+        &operator::events_service(instance),
+        iox::ServiceKind::Sample,
+    )?;
 
     let mut state = WatchState::new(instance, options.window_s);
     let frame_time = Duration::from_secs_f64(1.0 / options.refresh_hz.clamp(0.5, 30.0));
@@ -638,6 +784,9 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
             while let Ok(Some(s)) = controller_status_rx.receive() {
                 state.controller_status(&s);
             }
+            while let Ok(Some(e)) = events_rx.receive() {
+                state.operator_event(&e);
+            }
             // Listing nodes costs milliseconds: once a second is enough.
             if state.ended.is_none() && last_alive_check.elapsed() >= Duration::from_secs(1) {
                 last_alive_check = Instant::now();
@@ -651,12 +800,17 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
             }
             if event::poll(frame_time)? {
                 if let Event::Key(key) = event::read()? {
-                    let ctrl_c = key.code == KeyCode::Char('c')
-                        && key.modifiers.contains(KeyModifiers::CONTROL);
-                    if key.kind == KeyEventKind::Press
-                        && (matches!(key.code, KeyCode::Char('q') | KeyCode::Esc) || ctrl_c)
-                    {
-                        return Ok(());
+                    if key.kind != KeyEventKind::Press {
+                        continue;
+                    }
+                    match on_key(&mut state, key.code, key.modifiers) {
+                        KeyAction::Quit => return Ok(()),
+                        KeyAction::Send(line) => {
+                            state.answer = Some(format!("set {line}: sent, waiting for its tick…"));
+                            terminal.draw(|f| render(f, &state))?;
+                            state.answer = Some(send_set(instance, &line));
+                        }
+                        KeyAction::None => {}
                     }
                 }
             }
@@ -812,6 +966,64 @@ mod tests {
             .map(|c| c.symbol())
             .collect();
         assert!(text.contains("ENDED: the plant finished"));
+    }
+
+    #[test]
+    fn the_prompt_takes_every_key_until_enter_or_esc() {
+        let mut state = WatchState::new("demo", 10.0);
+        let none = KeyModifiers::NONE;
+        assert_eq!(
+            on_key(&mut state, KeyCode::Char('s'), none),
+            KeyAction::None
+        );
+        for c in "controller.k1=4q".chars() {
+            // 'q' is text inside the prompt, not quit.
+            assert_eq!(on_key(&mut state, KeyCode::Char(c), none), KeyAction::None);
+        }
+        assert_eq!(
+            on_key(&mut state, KeyCode::Backspace, none),
+            KeyAction::None
+        );
+        assert_eq!(
+            on_key(&mut state, KeyCode::Enter, none),
+            KeyAction::Send("controller.k1=4".into())
+        );
+        assert_eq!(state.prompt, None);
+        on_key(&mut state, KeyCode::Char('s'), none);
+        on_key(&mut state, KeyCode::Char('x'), none);
+        assert_eq!(on_key(&mut state, KeyCode::Esc, none), KeyAction::None);
+        assert_eq!(state.prompt, None);
+        assert_eq!(
+            on_key(&mut state, KeyCode::Char('q'), none),
+            KeyAction::Quit
+        );
+    }
+
+    #[test]
+    fn operator_events_are_shown_newest_last() {
+        let mut state = WatchState::new("demo", 10.0);
+        for tick in 0..6u64 {
+            let e = OperatorEvent {
+                epoch: 1,
+                tick,
+                t_s: tick as f64 / 1000.0,
+                old: 3.0,
+                new: 4.0,
+                latency_ns: 250_000,
+                kind: EventKind::Set as u32,
+                by_pid: 42,
+                by_uid: 0,
+                key_len: 0,
+                key: [0; operator::KEY_TEXT],
+            }
+            .with_key("controller.k1");
+            state.operator_event(&e);
+        }
+        assert_eq!(state.events.len(), EVENTS_SHOWN);
+        let last = state.events.back().unwrap();
+        assert!(last.starts_with("tick 5 "), "{last}");
+        assert!(last.contains("controller.k1 3 → 4"), "{last}");
+        assert!(last.contains("by pid 42"), "{last}");
     }
 
     #[test]

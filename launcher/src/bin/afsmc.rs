@@ -292,6 +292,11 @@ struct SoakArgs {
     /// Busy threads the launcher runs as load while the loop runs. Default: 0.
     #[arg(long, value_name = "N", default_value_t = 0)]
     load: usize,
+    /// An operator at work during the soak: this many `afsmc get` requests per second to
+    /// the running controller (0: none), to measure what the command service costs the
+    /// loop against the same run's timer probe.
+    #[arg(long, value_name = "HZ", default_value_t = 0.0)]
+    operator_gets_per_s: f64,
     /// Instance name. Default: a fresh name.
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
@@ -394,11 +399,13 @@ fn operator_command(
         std::time::Duration::from_secs_f64(target.timeout_s),
     )?;
     let said = answer.describe(command, &target.instance, None);
+    // A reader that left (`| head`) is no failure of the command, which is done.
+    use std::io::Write as _;
     if answer.outcome == Outcome::Refused {
-        eprintln!("afsmc {}: {said}", command.name());
+        let _ = writeln!(std::io::stderr(), "afsmc {}: {said}", command.name());
         return Ok(ExitCode::from(2));
     }
-    println!("{said}");
+    let _ = writeln!(std::io::stdout(), "{said}");
     Ok(ExitCode::SUCCESS)
 }
 
@@ -884,8 +891,17 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
             ))
         },
     )?;
+    if !(args.operator_gets_per_s.is_finite()
+        && (0.0..=10_000.0).contains(&args.operator_gets_per_s))
+    {
+        return Err(usage(
+            "--operator-gets-per-s: a rate from 0 to 10000 per second",
+        ));
+    }
     let signals = Signals::install()?;
     tracing::info!(duration_s = config.run.duration_s, load_threads = args.load, instance = %instance, out = %out.display(), "soak running");
+    let operator_load = (args.operator_gets_per_s > 0.0)
+        .then(|| afsmc_launcher::operate::GetLoad::start(&instance, args.operator_gets_per_s));
     let options = launcher::LaunchOptions {
         load_threads: args.load,
         sink: None,
@@ -917,11 +933,26 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     soak_report
         .write_json(&out.join("soak.json"))
         .with_context(|| format!("cannot write {}", out.join("soak.json").display()))?;
-    let command = format!(
-        "afsmc soak --duration {} --load {}",
-        args.duration, args.load
-    );
+    let command = if args.operator_gets_per_s > 0.0 {
+        format!(
+            "afsmc soak --duration {} --load {} --operator-gets-per-s {}",
+            args.duration, args.load, args.operator_gets_per_s
+        )
+    } else {
+        format!(
+            "afsmc soak --duration {} --load {}",
+            args.duration, args.load
+        )
+    };
     let mut markdown = soak_report.markdown(&command);
+    if let Some(load) = operator_load {
+        markdown.push_str(&format!(
+            "
+{}
+",
+            load.finish().describe()
+        ));
+    }
     let series = afsmc_launcher::plots::SoakSeries::new(&config, &soak_report);
     match afsmc_launcher::plots::write_soak_plots(&out, &series) {
         Ok(figures) => markdown.push_str(&format!(
