@@ -199,7 +199,7 @@ impl WatchState {
     /// An operator's change or command, as it happened.
     pub fn operator_event(&mut self, e: &OperatorEvent) {
         let what = match EventKind::from_code(e.kind) {
-            Some(EventKind::Set) => format!("{} {} → {}", e.key(), fmt(e.old), fmt(e.new)),
+            Some(EventKind::Set) => format!("{} {} → {}", e.key(), e.old, e.new),
             Some(kind) => kind.name().to_string(),
             None => format!("event {}", e.kind),
         };
