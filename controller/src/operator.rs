@@ -181,7 +181,8 @@ fn anyhow_like(e: &IpcError) -> String {
     s
 }
 
-/// How long a staged command may wait for a tick before the sender is told it is queued.
+/// How long a command for the next tick may wait for it before the sender is told it is
+/// queued.
 const QUEUED_AFTER: Duration = Duration::from_secs(1);
 
 fn serve(
@@ -335,7 +336,9 @@ fn serve(
                         changes,
                         config_after: after,
                         taken_at: Instant::now(),
-                        queued_answered: false,
+                        // A change asked for a tick of its own is answered at that tick,
+                        // however long the sender is willing to wait.
+                        queued_answered: req.at_tick != NEXT_TICK,
                     });
                 }
             }
