@@ -138,6 +138,9 @@ struct InFlight {
     command: Command,
     by_pid: u32,
     by_uid: u32,
+    /// A `set`'s pairs, and what they change and lead to on top of the changes staged
+    /// for earlier ticks (recomputed whenever a change is staged before it).
+    pairs: Vec<(String, String)>,
     changes: Vec<Change>,
     config_after: Option<Config>,
     taken_at: Instant,
@@ -201,40 +204,38 @@ fn serve(
     let events_name = operator::events_service(instance);
     let period_ns = config.timing.period_ns;
 
-    // The configuration in force, and the one every staged change leads to.
+    // The configuration in force (every change the loop has taken, once its event is out).
     let mut in_force = config.clone();
-    let mut latest = config.clone();
     let mut next_id = 1u64;
     let mut in_flight: Vec<InFlight> = Vec::new();
 
     // The configuration's schedule, staged at once (checked with the file).
     for entry in &config.schedule {
-        let Ok((after, changes)) = live::apply(&latest, &entry.pairs()) else {
-            continue;
-        };
         let id = next_id;
         next_id += 1;
-        stage(
-            shared,
-            Staged {
-                id,
-                at_tick: entry.tick(period_ns),
-                action: Action::Retune(LiveParams::of(&after)),
-                sent_ns: 0,
-            },
-        );
-        latest = after.clone();
         in_flight.push(InFlight {
             id,
             request: None,
             command: Command::Set,
             by_pid: 0,
             by_uid: 0,
-            changes,
-            config_after: Some(after),
+            pairs: entry.pairs(),
+            changes: Vec::new(),
+            config_after: None,
             taken_at: Instant::now(),
             queued_answered: true,
         });
+        if let Err(e) = stage_set(
+            shared,
+            &in_force,
+            &mut in_flight,
+            id,
+            entry.tick(period_ns),
+            0,
+        ) {
+            tracing::error!("[[schedule]] entry {} not staged: {e}", id);
+            in_flight.pop();
+        }
     }
 
     while !stop.load(Ordering::Relaxed) {
@@ -288,22 +289,37 @@ fn serve(
                         );
                         continue;
                     }
-                    let (action, changes, after) = if command == Command::Set {
-                        let pairs = match live::parse_pairs(req.text().lines()) {
-                            Ok(p) => p,
+                    let id = next_id;
+                    next_id += 1;
+                    let mut flight = InFlight {
+                        id,
+                        request: None,
+                        command,
+                        by_pid: req.client_pid,
+                        by_uid: req.client_uid,
+                        pairs: Vec::new(),
+                        changes: Vec::new(),
+                        config_after: None,
+                        taken_at: Instant::now(),
+                        // A change asked for a tick of its own is answered at that tick,
+                        // however long the sender is willing to wait.
+                        queued_answered: req.at_tick != NEXT_TICK,
+                    };
+                    if command == Command::Set {
+                        match live::parse_pairs(req.text().lines()) {
+                            Ok(p) => flight.pairs = p,
                             Err(e) => {
                                 answer_now(&active, Outcome::Refused, &e.to_string());
                                 continue;
                             }
-                        };
-                        match live::apply(&latest, &pairs) {
-                            Ok((after, changes)) => {
-                                (Action::Retune(LiveParams::of(&after)), changes, Some(after))
-                            }
-                            Err(e) => {
-                                answer_now(&active, Outcome::Refused, &e.to_string());
-                                continue;
-                            }
+                        }
+                        in_flight.push(flight);
+                        if let Err(e) =
+                            stage_set(shared, &in_force, &mut in_flight, id, at_tick, req.sent_ns)
+                        {
+                            in_flight.pop();
+                            answer_now(&active, Outcome::Refused, &e.to_string());
+                            continue;
                         }
                     } else {
                         let action = match command {
@@ -311,35 +327,20 @@ fn serve(
                             Command::Estop => Action::Estop,
                             _ => Action::Resume,
                         };
-                        (action, Vec::new(), None)
-                    };
-                    let id = next_id;
-                    next_id += 1;
-                    if let Some(after) = &after {
-                        latest = after.clone();
+                        stage(
+                            shared,
+                            Staged {
+                                id,
+                                at_tick,
+                                action,
+                                sent_ns: req.sent_ns,
+                            },
+                        );
+                        in_flight.push(flight);
                     }
-                    stage(
-                        shared,
-                        Staged {
-                            id,
-                            at_tick,
-                            action,
-                            sent_ns: req.sent_ns,
-                        },
-                    );
-                    in_flight.push(InFlight {
-                        id,
-                        request: Some(active),
-                        command,
-                        by_pid: req.client_pid,
-                        by_uid: req.client_uid,
-                        changes,
-                        config_after: after,
-                        taken_at: Instant::now(),
-                        // A change asked for a tick of its own is answered at that tick,
-                        // however long the sender is willing to wait.
-                        queued_answered: req.at_tick != NEXT_TICK,
-                    });
+                    if let Some(f) = in_flight.last_mut() {
+                        f.request = Some(active);
+                    }
                 }
             }
         }
@@ -447,6 +448,74 @@ fn serve(
     Ok(())
 }
 
+/// Stages the `set` in flight `id` for `at_tick`, then recomputes every staged `set`
+/// in tick order on top of what is in force (and of what the loop has taken but this
+/// thread not yet recorded): each carries the values in force at its own tick, so a
+/// change staged for an earlier tick than another is not overwritten by it, nor the
+/// other taken early. Refused (nothing changed) when the new change, or a later one on
+/// top of it, does not pass the validation.
+fn stage_set(
+    shared: &Shared,
+    in_force: &Config,
+    in_flight: &mut [InFlight],
+    id: u64,
+    at_tick: u64,
+    sent_ns: u64,
+) -> Result<(), live::LiveError> {
+    let Ok(mut slots) = shared.slots.lock() else {
+        return Ok(());
+    };
+    let find = |id: u64| in_flight.iter().position(|f| f.id == id);
+    let mut base = in_force.clone();
+    for d in &slots.done {
+        if let Some(after) = find(d.id).and_then(|i| in_flight[i].config_after.as_ref()) {
+            base = after.clone();
+        }
+    }
+    let insert_at = slots
+        .staged
+        .iter()
+        .position(|s| s.at_tick > at_tick)
+        .unwrap_or(slots.staged.len());
+    let mut chain: Vec<u64> = slots
+        .staged
+        .iter()
+        .filter(|s| matches!(s.action, Action::Retune(_)))
+        .map(|s| s.id)
+        .collect();
+    let before = slots.staged[..insert_at]
+        .iter()
+        .filter(|s| matches!(s.action, Action::Retune(_)))
+        .count();
+    chain.insert(before, id);
+    let mut results = Vec::with_capacity(chain.len());
+    for &cid in &chain {
+        let Some(i) = find(cid) else { continue };
+        let (after, changes) = live::apply(&base, &in_flight[i].pairs)?;
+        results.push((i, cid, LiveParams::of(&after), changes, after.clone()));
+        base = after;
+    }
+    for (i, cid, params, changes, after) in results {
+        in_flight[i].changes = changes;
+        in_flight[i].config_after = Some(after);
+        if let Some(s) = slots.staged.iter_mut().find(|s| s.id == cid) {
+            s.action = Action::Retune(params);
+        } else if cid == id {
+            slots.staged.insert(
+                insert_at,
+                Staged {
+                    id,
+                    at_tick,
+                    action: Action::Retune(params),
+                    sent_ns,
+                },
+            );
+        }
+    }
+    shared.pending.store(true, Ordering::Release);
+    Ok(())
+}
+
 fn stage(shared: &Shared, staged: Staged) {
     if let Ok(mut slots) = shared.slots.lock() {
         // In the order they fall due; equal ticks in the order taken.
@@ -501,4 +570,96 @@ fn params_text(config: &Config) -> String {
         out.push_str(&format!("{} = {v}\t# {}\n", k.key, k.what));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flight(id: u64, pairs: &[(&str, &str)]) -> InFlight {
+        InFlight {
+            id,
+            request: None,
+            command: Command::Set,
+            by_pid: 0,
+            by_uid: 0,
+            pairs: pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            changes: Vec::new(),
+            config_after: None,
+            taken_at: Instant::now(),
+            queued_answered: true,
+        }
+    }
+
+    fn staged_params(shared: &Shared) -> Vec<(u64, LiveParams)> {
+        let slots = shared.slots.lock().unwrap();
+        slots
+            .staged
+            .iter()
+            .filter_map(|s| match s.action {
+                Action::Retune(p) => Some((s.at_tick, p)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_change_staged_before_another_is_neither_overwritten_nor_taken_early() {
+        let config = Config::default();
+        let shared = Shared::new();
+        let mut flights = vec![flight(1, &[("controller.k1", "4")])];
+        stage_set(&shared, &config, &mut flights, 1, 5000, 0).unwrap();
+        flights.push(flight(2, &[("controller.afsmc.r1", "20")]));
+        stage_set(&shared, &config, &mut flights, 2, 0, 0).unwrap();
+
+        let mut at_next = config.clone();
+        at_next.controller.afsmc.r1 = 20.0;
+        let mut at_5000 = at_next.clone();
+        at_5000.controller.k1 = 4.0;
+        assert_eq!(
+            staged_params(&shared),
+            vec![
+                (0, LiveParams::of(&at_next)),
+                (5000, LiveParams::of(&at_5000))
+            ]
+        );
+        // What each says it changes is against what is in force at its own tick.
+        assert_eq!(flights[0].changes[0].old, 3.0);
+        assert_eq!(flights[1].changes[0].old, 50.0);
+
+        // The loop takes the first at tick 10 and the second at 5000, in that order.
+        let side = LoopSide {
+            shared: Arc::new(shared),
+        };
+        let mut taken = Vec::new();
+        side.at_tick(1, 10, 0.01, |a| taken.push((10, a)));
+        side.at_tick(1, 4999, 4.999, |a| taken.push((4999, a)));
+        side.at_tick(1, 5000, 5.0, |a| taken.push((5000, a)));
+        assert_eq!(
+            taken,
+            vec![
+                (10, Action::Retune(LiveParams::of(&at_next))),
+                (5000, Action::Retune(LiveParams::of(&at_5000)))
+            ]
+        );
+    }
+
+    #[test]
+    fn a_change_that_breaks_a_later_one_is_refused_and_nothing_moves() {
+        let config = Config::default();
+        let shared = Shared::new();
+        let mut flights = vec![flight(1, &[("controller.k1", "4")])];
+        stage_set(&shared, &config, &mut flights, 1, 5000, 0).unwrap();
+        flights.push(flight(2, &[("controller.k1", "-1")]));
+        assert!(stage_set(&shared, &config, &mut flights, 2, 0, 0).is_err());
+        let mut at_5000 = config.clone();
+        at_5000.controller.k1 = 4.0;
+        assert_eq!(
+            staged_params(&shared),
+            vec![(5000, LiveParams::of(&at_5000))]
+        );
+    }
 }
