@@ -86,8 +86,8 @@ pub struct OperatorRequest {
     pub client_uid: u32,
     /// Bytes of `text` used.
     pub text_len: u32,
-    /// CLOCK_MONOTONIC when the client sent it (ns): the latency to its tick is measured
-    /// from here.
+    /// CLOCK_MONOTONIC when the client sent it (ns), stamped right before the send: the
+    /// latency to its tick is measured from here.
     pub sent_ns: u64,
     /// The tick at which a `set` takes effect ([`NEXT_TICK`]: the next one). A tick
     /// already passed is refused.
@@ -458,13 +458,15 @@ impl OperatorClient {
         })
     }
 
-    /// Sends `request` and waits up to `timeout` for its answer.
+    /// Sends `request` (its `sent_ns` stamped now) and waits up to `timeout` for its
+    /// answer.
     pub fn request(
         &self,
-        request: OperatorRequest,
+        mut request: OperatorRequest,
         timeout: std::time::Duration,
     ) -> Result<OperatorResponse, OperatorError> {
         let name = command_service(&self.instance);
+        request.sent_ns = iox::monotonic_ns();
         let pending = self
             .client
             .send_copy(request)
