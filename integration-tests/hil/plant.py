@@ -102,7 +102,8 @@ SKIPPED_TICK, INJECTED_FAULT = 1 << 19, 1 << 20
 
 # §1–2: the iceoryx2 configuration and the options of every service.
 # Per Unix user: the prefix carries the user id, the root is $XDG_RUNTIME_DIR/afsmc-iox2/
-# when that is set, else /tmp/afsmc-iox2-<uid>/ (the Rust processes create and check it).
+# when that is set, else /tmp/afsmc-iox2-<uid>/ (created 0700 here if missing; the Rust
+# processes create and check it too).
 PREFIX = f"afsmc_{os.geteuid()}_"
 ROOT_PATH = (os.path.join(os.environ["XDG_RUNTIME_DIR"], "afsmc-iox2") + "/"
              if os.environ.get("XDG_RUNTIME_DIR") else f"/tmp/afsmc-iox2-{os.geteuid()}/")
@@ -167,6 +168,9 @@ class Ports:
         cfg = iox2.config.default()  # never a file from the working folder
         cfg.global_cfg.prefix = iox2.FileName.new(PREFIX)
         cfg.global_cfg.root_path = iox2.Path.new(ROOT_PATH)
+        # iceoryx2 would create a missing root 0750, which the Rust processes refuse: make
+        # it this user's alone first (docs/wire.md §1).
+        os.makedirs(ROOT_PATH, mode=0o700, exist_ok=True)
         self.node = (iox2.NodeBuilder.new().name(iox2.NodeName.new(f"plant-{instance}"))
                      .config(cfg).signal_handling_mode(iox2.SignalHandlingMode.Disabled)
                      .create(iox2.ServiceType.Ipc))
