@@ -331,6 +331,10 @@ pub struct FaultsConfig {
     /// Plant: at this tick (when > 0), stall for `stall-plant-ms` before publishing.
     pub stall_plant_at_tick: u64,
     pub stall_plant_ms: u64,
+    /// Controller: after each tick's telemetry row, publish this many more (a flood from
+    /// the pinned controller): one repeat of the row, the rest rows of a plant epoch that
+    /// does not exist.
+    pub flood_telemetry_rows: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -441,6 +441,13 @@ impl Config {
             "at most 1000000 (one second)",
         );
         check(
+            fa.flood_telemetry_rows <= MAX_FLOOD_ROWS,
+            "faults.flood-telemetry-rows",
+            fa.flood_telemetry_rows.to_string(),
+            "at most 10000 rows per tick (each costs the controller about 1.3 µs: a tick's \
+             flood stays within about 13 ms, and the run ends)",
+        );
+        check(
             self.realtime.fifo_priority <= 99,
             "realtime.fifo-priority",
             self.realtime.fifo_priority.to_string(),
@@ -523,6 +530,11 @@ pub const MAX_MAGNITUDE: f64 = 1e9;
 
 /// The longest wait (startup, lockstep, external-plant timeouts), ms: one day.
 pub const MAX_WAIT_MS: u64 = 86_400_000;
+
+/// The most rows `faults.flood-telemetry-rows` adds per tick. Each costs the controller
+/// about 1.3 µs (measured in lockstep, where it waits for the launcher to drain: 20 million
+/// rows in 27 s), so a tick's flood stays within about 13 ms and a run with it ends.
+pub const MAX_FLOOD_ROWS: u64 = 10_000;
 
 /// The memory a run's rows may take: the launcher keeps about 400 bytes per tick (the two
 /// telemetry rows and the joined row) until it writes them at the end.

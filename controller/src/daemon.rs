@@ -325,6 +325,14 @@ pub fn run(
         let recording_ns = iox::monotonic_ns() - recording_from;
         status.telemetry_publish_ns_total += recording_ns;
         status.telemetry_publish_ns_max = status.telemetry_publish_ns_max.max(recording_ns);
+        flood_telemetry(
+            &port,
+            &row,
+            faults.flood_telemetry_rows,
+            lockstep,
+            telemetry_wait,
+            stop,
+        )?;
     }
     status.final_status = 1;
     status.in_safe_state = u32::from(safe);
@@ -333,4 +341,30 @@ pub fn run(
         cp.finish(last.and_then(|(_, seq)| snapshot(tick.law(), seq)));
     }
     Ok(status)
+}
+
+/// `faults.flood-telemetry-rows`: `n` more rows after the tick's, from this (the pinned)
+/// publisher: one repeat of the row, then rows of the epoch `!epoch`, which no plant has.
+/// In lockstep they wait for room as the tick's row does, so each reaches the launcher.
+fn flood_telemetry(
+    port: &ControlPort,
+    row: &ControllerTelemetry,
+    n: u64,
+    lockstep: bool,
+    wait: Duration,
+    stop: &AtomicBool,
+) -> Result<(), IpcError> {
+    for i in 0..n {
+        let extra = if i == 0 {
+            *row
+        } else {
+            ControllerTelemetry {
+                epoch: !row.epoch,
+                seq: row.seq.wrapping_mul(n).wrapping_add(i),
+                ..*row
+            }
+        };
+        port.publish_telemetry(extra, lockstep, wait, stop)?;
+    }
+    Ok(())
 }
