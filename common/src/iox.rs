@@ -381,7 +381,7 @@ where
             .max_subscribers(2)
             .enable_safe_overflow(false),
     };
-    builder.open_or_create().map_err(|e| match e {
+    let service = builder.open_or_create().map_err(|e| match e {
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
             PublishSubscribeOpenError::IncompatibleTypes,
         ) => {
@@ -397,7 +397,37 @@ where
             }
         }
         other => IpcError::service(name, other),
-    })
+    })?;
+    // iceoryx2 opens a service that admits more publishers than asked for: one made so
+    // beforehand would let a second plant, controller or forger publish beside the one.
+    let admits = service.static_config().max_publishers();
+    if admits != 1 {
+        let mut makers = Vec::new();
+        let _ = service.nodes(|state| {
+            if let NodeState::Alive(v) = state {
+                if let Some(pid) = v.details().as_ref().map(|d| d.process_id().value() as u32) {
+                    if pid != std::process::id() {
+                        makers.push(pid.to_string());
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        return Err(IpcError::Unsafe {
+            path: format!("service {name:?}"),
+            why: format!(
+                "it admits {admits} publishers, not one (docs/wire.md §2): a process of this \
+                 user (pid {}) made it so beforehand, and a second publisher could join it; \
+                 stop that process, or use another --instance",
+                if makers.is_empty() {
+                    "unknown".into()
+                } else {
+                    makers.join(", ")
+                }
+            ),
+        });
+    }
+    Ok(service)
 }
 
 /// Opens (or creates) an event service.

@@ -6,16 +6,20 @@
 #![allow(clippy::unwrap_used)]
 
 use std::process::Command;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use afsmc_common::flags;
 use afsmc_common::iox::{self, IpcError, ServiceKind};
 use afsmc_common::plant_port::{PlantPort, Take};
-use afsmc_common::wire::{ControlInput, PlantTelemetry, ServiceNames};
+use afsmc_common::wire::{ControlInput, PlantTelemetry, ServiceNames, WIRE_VERSION};
 use afsmc_config::Mode;
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use integration_tests::{
-    assert_nothing_left, bin, children_of, instance, report, scratch, start_afsmc,
-    start_controller, wait_for_child,
+    assert_nothing_left, bin, children_of, columns, instance, report, run_afsmc, scratch,
+    start_afsmc, start_controller, telemetry_lines, wait_for_child,
 };
 
 const BOUND: Duration = Duration::from_secs(120);
@@ -223,5 +227,189 @@ fn children_die_with_a_killed_launcher_and_the_next_run_is_clean() {
     assert_eq!(r["faults"]["foreign_samples"], 0);
     assert_eq!(r["timing"]["duplicate_samples"], 0);
     drop(a);
+    assert_nothing_left(&inst);
+}
+
+/// A plant telemetry row as a forger writes it: the pendulum fallen at `seq`.
+fn forged_row(seq: u64) -> PlantTelemetry {
+    PlantTelemetry {
+        epoch: 0,
+        seq,
+        t_s: seq as f64 / 1000.0,
+        x1_rad: 3.0,
+        x2_rad_s: 0.0,
+        f: 0.0,
+        g: 1.0,
+        d: 0.0,
+        u_applied: 0.0,
+        u_received: 0.0,
+        round_trip_ns: 0,
+        lateness_ns: 0,
+        flags: flags::FALLEN,
+        wire_version: WIRE_VERSION,
+    }
+}
+
+/// The rows' k column: one row per tick is exactly 0, 1, …, ticks − 1, in order.
+fn ticks_of(lines: &[String]) -> Vec<u64> {
+    let header = &lines[0];
+    lines[1..]
+        .iter()
+        .map(|l| columns(header, l)["k"].parse().unwrap())
+        .collect()
+}
+
+/// Forged plant telemetry during a good run (before: rows with the FALLEN flag made the
+/// run report "the pendulum fell at tick 100", with 2,494 forged CSV rows): the instance's
+/// plant telemetry service admits one publisher, the plant's, so the forger is refused at
+/// creation, naming the plant's pid, however it asks; the run completes, not fallen, with
+/// one row per tick and nothing foreign.
+#[test]
+fn forged_plant_telemetry_is_refused_and_the_run_is_recorded_as_it_ran() {
+    let dir = scratch("forgedtelemetry");
+    let inst = instance("forgedtelemetry");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut run, _log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "3",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    let plant = wait_for_child(run.pid(), "plant-sim", BOUND);
+    let names = ServiceNames::new(&inst);
+    let node = iox::create_node(&format!("hostile-{inst}")).unwrap();
+    let service =
+        iox::open_pubsub::<PlantTelemetry>(&node, &names.plant_telemetry, ServiceKind::Telemetry)
+            .unwrap();
+    let start = Instant::now();
+    while service.dynamic_config().number_of_publishers() == 0 {
+        assert!(
+            start.elapsed() < BOUND,
+            "the plant never published telemetry"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Through the project's helper: refused, naming the plant.
+    match iox::publisher(&service, &names.plant_telemetry) {
+        Err(e @ IpcError::Taken { .. }) => {
+            let said = e.to_string();
+            assert!(said.contains(&plant.to_string()), "{said}");
+        }
+        Err(other) => panic!("refused, but without naming the holder: {other}"),
+        Ok(p) => {
+            let _ = p.send_copy(forged_row(100));
+            panic!("a forger's publisher attached to the plant's telemetry");
+        }
+    }
+    // Through iceoryx2 itself, as a peer written from docs/wire.md would: refused too.
+    assert!(matches!(
+        service.publisher_builder().create(),
+        Err(PublisherCreateError::ExceedsMaxSupportedPublishers)
+    ));
+    // Asking the service for room for a second publisher: refused.
+    let wider = node
+        .service_builder(&ServiceName::new(&names.plant_telemetry).unwrap())
+        .publish_subscribe::<PlantTelemetry>()
+        .max_publishers(2)
+        .open();
+    assert!(
+        matches!(
+            wider,
+            Err(PublishSubscribeOpenError::DoesNotSupportRequestedAmountOfPublishers)
+        ),
+        "{wider:?}"
+    );
+    drop((service, node));
+    assert_eq!(run.wait(BOUND).code(), Some(0), "the run did not complete");
+    let r = report(&out);
+    assert_eq!(r["ended_by"], "completed", "{}", r["ended_detail"]);
+    assert!(r["fallen_at"].is_null(), "{}", r["fallen_at"]);
+    assert_eq!(r["faults"]["foreign_samples"], 0);
+    assert_eq!(r["ticks"], 3001);
+    let lines = telemetry_lines(&out);
+    assert_eq!(ticks_of(&lines), (0..3001).collect::<Vec<_>>());
+    assert!(lines[1..]
+        .iter()
+        .all(|l| columns(&lines[0], l)["flags"].parse::<u32>().unwrap() & flags::FALLEN == 0));
+    drop(run);
+    assert_nothing_left(&inst);
+}
+
+/// A same-user peer that makes the instance's plant telemetry service before the run,
+/// with room for two publishers (iceoryx2 opens a service that admits more publishers than
+/// the opener asks for), and publishes rows of a fallen pendulum on it from before the
+/// plant starts: the run is refused at start, naming the service and the maker's pid, and
+/// nothing is recorded.
+#[test]
+fn a_telemetry_service_made_beforehand_with_room_for_a_forger_is_refused() {
+    let dir = scratch("madebeforehand");
+    let inst = instance("madebeforehand");
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let names = ServiceNames::new(&inst);
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready) = std::sync::mpsc::channel();
+    // The forger, on its own thread (iceoryx2's ports stay on the thread that made them).
+    let forger = {
+        let (stop, name, inst) = (stop.clone(), names.plant_telemetry.clone(), inst.clone());
+        std::thread::spawn(move || {
+            let node = iox::create_node(&format!("hostile-{inst}")).unwrap();
+            let service = node
+                .service_builder(&ServiceName::new(&name).unwrap())
+                .publish_subscribe::<PlantTelemetry>()
+                .history_size(0)
+                .subscriber_max_buffer_size(iox::TELEMETRY_BUFFER)
+                .max_subscribers(2)
+                .max_publishers(2)
+                .enable_safe_overflow(false)
+                .create()
+                .unwrap();
+            let publisher = service.publisher_builder().create().unwrap();
+            ready_tx.send(()).unwrap();
+            let mut seq = 0;
+            while !stop.load(Ordering::Relaxed) {
+                if service.dynamic_config().number_of_subscribers() > 0
+                    && publisher.send_copy(forged_row(seq)).unwrap_or(0) > 0
+                {
+                    seq += 1;
+                }
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            seq
+        })
+    };
+    ready.recv_timeout(BOUND).unwrap();
+    let (status, said) = run_afsmc(
+        &[
+            "run",
+            "--duration",
+            "3",
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+        BOUND,
+    );
+    stop.store(true, Ordering::Relaxed);
+    let forged = forger.join().unwrap();
+    println!("{forged} forged rows taken by a subscriber; the launcher said: {said}");
+    assert!(!status.success(), "the run was not refused: {said}");
+    assert!(
+        said.contains("refusing")
+            && said.contains(&names.plant_telemetry)
+            && said.contains(&std::process::id().to_string()),
+        "names the service and its maker: {said}"
+    );
+    let rows = std::fs::read_to_string(out.join("telemetry.csv")).unwrap_or_default();
+    assert!(rows.lines().count() <= 1, "rows were recorded: {rows}");
     assert_nothing_left(&inst);
 }
