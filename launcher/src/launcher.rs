@@ -19,7 +19,8 @@ use afsmc_common::wire::{
 };
 use afsmc_config::Config;
 use afsmc_config::PlantKind;
-use iceoryx2::prelude::PortFactory as _;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{ipc, PortFactory as _, ZeroCopySend};
 
 use crate::record::{
     event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing, Warmup,
@@ -750,38 +751,25 @@ pub fn run_two_process(
     let mut controller_pin = PeerPin::default();
     let plant_names = ServiceNames::new(instance);
     let mut drain = |c: &mut Collected| -> bool {
-        let mut more = false;
-        for n in 0.. {
-            if n == DRAIN_ROWS {
-                more = true;
-                break;
-            }
-            let Ok(Some((s, from))) = iox::receive_from(plant_rx, &plant_names.plant_telemetry)
-            else {
-                break;
-            };
-            if plant_pin.admit(from, || iox::publisher_ids(plant_service)) {
-                c.add_plant(&s);
-            } else {
-                c.foreign_rows += 1;
-            }
-        }
-        for n in 0.. {
-            if n == DRAIN_ROWS {
-                more = true;
-                break;
-            }
-            let Ok(Some((s, from))) =
-                iox::receive_from(controller_rx, &plant_names.controller_telemetry)
-            else {
-                break;
-            };
-            if controller_pin.admit(from, || iox::publisher_ids(controller_service)) {
-                c.add_controller(&s);
-            } else {
-                c.foreign_rows += 1;
-            }
-        }
+        let mut foreign = 0;
+        let more_plant = drain_stream(
+            plant_rx,
+            &plant_names.plant_telemetry,
+            &mut plant_pin,
+            || iox::publisher_ids(plant_service),
+            &mut foreign,
+            |s| c.add_plant(s),
+        );
+        let more_controller = drain_stream(
+            controller_rx,
+            &plant_names.controller_telemetry,
+            &mut controller_pin,
+            || iox::publisher_ids(controller_service),
+            &mut foreign,
+            |s| c.add_controller(s),
+        );
+        c.foreign_rows += foreign;
+        let more = more_plant || more_controller;
         while let Ok(Some(s)) = controller_status_rx.receive() {
             c.board.controller.insert(s.pid, *s);
         }
@@ -1070,6 +1058,33 @@ pub fn run_two_process(
 /// Rows of each telemetry stream the drain takes per pass.
 const DRAIN_ROWS: usize = 4096;
 
+/// Takes at most [`DRAIN_ROWS`] rows of one telemetry stream: a row of the pinned
+/// publisher goes to `take`; a row of any other (`publishers` lists those on the service)
+/// is counted in `foreign` and dropped. True if the stream may hold more.
+fn drain_stream<T>(
+    rx: &Subscriber<ipc::Service, T, ()>,
+    name: &str,
+    pin: &mut PeerPin,
+    publishers: impl Fn() -> Vec<u128>,
+    foreign: &mut u64,
+    mut take: impl FnMut(&T),
+) -> bool
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy + 'static,
+{
+    for _ in 0..DRAIN_ROWS {
+        let Ok(Some((row, from))) = iox::receive_from(rx, name) else {
+            return false;
+        };
+        if pin.admit(from, &publishers) {
+            take(&row);
+        } else {
+            *foreign += 1;
+        }
+    }
+    true
+}
+
 /// Rows per message to the writer thread.
 const SINK_BATCH: usize = 1024;
 
@@ -1171,5 +1186,80 @@ fn joined_row(
         f: p.f,
         g: p.g,
         flags: p.flags | controller_flags,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plant_row(epoch: u64, seq: u64) -> PlantTelemetry {
+        PlantTelemetry {
+            epoch,
+            seq,
+            t_s: seq as f64 * 1e-3,
+            x1_rad: 0.05,
+            x2_rad_s: 0.0,
+            f: 0.0,
+            g: 1.0,
+            d: 0.0,
+            u_applied: 0.5,
+            u_received: 0.5,
+            round_trip_ns: 1,
+            lateness_ns: 0,
+            flags: 0,
+            wire_version: afsmc_common::wire::WIRE_VERSION,
+        }
+    }
+
+    /// The drain takes the pinned publisher's rows and counts another's without using
+    /// them (end to end a second publisher cannot attach: the service admits one).
+    #[test]
+    fn the_drain_counts_rows_of_a_second_publisher_as_foreign_and_never_takes_them() {
+        let instance = format!("launcher-drain-{}", std::process::id());
+        let name = ServiceNames::new(&instance).plant_telemetry;
+        let node = iox::create_node(&format!("test-{instance}")).unwrap();
+        // Made here with room for two publishers, as iox::open_pubsub never would.
+        let service = node
+            .service_builder(&iceoryx2::prelude::ServiceName::new(&name).unwrap())
+            .publish_subscribe::<PlantTelemetry>()
+            .max_publishers(2)
+            .subscriber_max_buffer_size(64)
+            .create()
+            .unwrap();
+        let rx = service
+            .subscriber_builder()
+            .buffer_size(64)
+            .create()
+            .unwrap();
+        let pinned = service.publisher_builder().create().unwrap();
+        let other = service.publisher_builder().create().unwrap();
+        let mut pin = PeerPin::default();
+        let mut foreign = 0;
+        let mut taken = Vec::new();
+        let ids = || iox::publisher_ids(&service);
+        pinned.send_copy(plant_row(1, 0)).unwrap();
+        assert!(!drain_stream(
+            &rx,
+            &name,
+            &mut pin,
+            ids,
+            &mut foreign,
+            |r| { taken.push(r.seq) }
+        ));
+        for seq in 1..4 {
+            other.send_copy(plant_row(1, 100 + seq)).unwrap();
+            pinned.send_copy(plant_row(1, seq)).unwrap();
+        }
+        assert!(!drain_stream(
+            &rx,
+            &name,
+            &mut pin,
+            ids,
+            &mut foreign,
+            |r| { taken.push(r.seq) }
+        ));
+        assert_eq!(taken, [0, 1, 2, 3]);
+        assert_eq!(foreign, 3);
     }
 }
