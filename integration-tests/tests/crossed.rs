@@ -18,8 +18,8 @@ use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use integration_tests::{
-    assert_nothing_left, bin, children_of, columns, instance, report, run_afsmc, scratch,
-    start_afsmc, start_controller, telemetry_lines, wait_for_child,
+    assert_nothing_left, bin, children_of, columns, config_file, instance, report, run_afsmc,
+    scratch, start_afsmc, start_controller, telemetry_lines, wait_for_child,
 };
 
 const BOUND: Duration = Duration::from_secs(120);
@@ -412,4 +412,116 @@ fn a_telemetry_service_made_beforehand_with_room_for_a_forger_is_refused() {
     let rows = std::fs::read_to_string(out.join("telemetry.csv")).unwrap_or_default();
     assert!(rows.lines().count() <= 1, "rows were recorded: {rows}");
     assert_nothing_left(&inst);
+}
+
+/// The peak resident set (VmHWM, kB) of a running process: sampled every few ms until it
+/// exits (a process that has exited has none).
+fn peak_rss_kb(pid: u32) -> (u64, u64) {
+    let (mut hwm, mut anon) = (0, 0);
+    while let Ok(status) = std::fs::read_to_string(format!("/proc/{pid}/status")) {
+        let field = |name: &str| {
+            status
+                .lines()
+                .find(|l| l.starts_with(name))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse::<u64>().ok())
+        };
+        match (field("VmHWM:"), field("RssAnon:")) {
+            (Some(h), Some(a)) => {
+                hwm = hwm.max(h);
+                anon = anon.max(a);
+            }
+            _ => break, // a zombie: it has ended
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (hwm, anon)
+}
+
+/// One lockstep run of 2 s (2001 ticks) with `faults`; its folder, report and the
+/// launcher's peak RSS and peak anonymous RSS (kB).
+fn lockstep_run(name: &str, faults: &str) -> (std::path::PathBuf, serde_json::Value, u64, u64) {
+    let dir = scratch(name);
+    let inst = instance(name);
+    let cfg = config_file(
+        &dir,
+        &format!("[run]\nmode = \"lockstep\"\n\n[faults]\n{faults}"),
+    );
+    let out = dir.join("run");
+    let out_s = out.display().to_string();
+    let (mut run, log) = start_afsmc(
+        &[
+            "run",
+            "--duration",
+            "2",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+    );
+    let (hwm, anon) = peak_rss_kb(run.pid());
+    let status = run.wait(BOUND);
+    let said = std::fs::read_to_string(&log).unwrap_or_default();
+    let _ = std::fs::remove_file(&log);
+    assert!(status.success(), "{said}");
+    drop(run);
+    assert_nothing_left(&inst);
+    let r = report(&out);
+    (out, r, hwm, anon)
+}
+
+/// A flood of controller telemetry from the pinned controller (`faults.flood-telemetry-rows
+/// = 1000` in lockstep: after each tick's row a repeat of it and 999 rows of a plant epoch
+/// that does not exist, 2 million rows in a 2 s run; before, the launcher kept each one,
+/// and such a flood grew it by 216 MB in 6 s) costs rows, counted, never memory: the
+/// launcher's peak RSS stays within a bound of a run without the flood, telemetry.csv is
+/// that run's, line for line (one row per tick, each with its controller's columns), and
+/// every extra row is counted in timing.surplus_telemetry_rows.
+#[test]
+fn a_flood_of_controller_telemetry_costs_rows_counted_never_memory() {
+    const FLOOD: u64 = 1000;
+    let (plain, r0, hwm0, anon0) = lockstep_run("noflood", "");
+    let (flooded, r1, hwm1, anon1) =
+        lockstep_run("flood", &format!("flood-telemetry-rows = {FLOOD}\n"));
+    println!(
+        "launcher peak RSS: {hwm0} kB (anonymous {anon0} kB) without the flood, {hwm1} kB \
+         (anonymous {anon1} kB) with {} surplus rows",
+        r1["timing"]["surplus_telemetry_rows"]
+    );
+    assert_eq!(r0["timing"]["surplus_telemetry_rows"], 0);
+    let ticks = r1["ticks"].as_u64().unwrap();
+    assert_eq!(ticks, 2001);
+    assert_eq!(r1["ended_by"], "completed");
+    // Every extra row of every tick before the last (each was published before the next
+    // tick's control), and of the last at most all: the launcher stops the controller
+    // once the plant has ended, which may cut the last tick's flood short.
+    let surplus = r1["timing"]["surplus_telemetry_rows"].as_u64().unwrap();
+    assert!(
+        (FLOOD * (ticks - 1)..=FLOOD * ticks).contains(&surplus),
+        "{surplus} surplus rows for {ticks} ticks of {FLOOD}"
+    );
+    assert_eq!(r1["faults"]["foreign_samples"], 0);
+    // The same rows as without the flood, line for line: nothing forged, nothing lost.
+    let (a, b) = (telemetry_lines(&plain), telemetry_lines(&flooded));
+    assert_eq!(ticks_of(&b), (0..ticks).collect::<Vec<_>>());
+    assert!(
+        a == b,
+        "the flooded run's telemetry.csv differs from the plain run's"
+    );
+    // Bounded: the join holds at most 8,000 controller rows (about 1 MB); the rest of the
+    // difference is the controller telemetry's shared memory, which the flood reads whole
+    // (131,072 rows for each of two subscribers, 31 MB). Before the bound the launcher
+    // kept the 2 million rows: this run peaked at 878 MB, 840 MB of it anonymous.
+    assert!(
+        hwm1 <= hwm0 + 96 * 1024,
+        "peak RSS {hwm1} kB with the flood, {hwm0} kB without"
+    );
+    assert!(
+        anon1 <= anon0 + 32 * 1024,
+        "peak anonymous RSS {anon1} kB with the flood, {anon0} kB without"
+    );
 }

@@ -86,10 +86,21 @@ pub struct LaunchOptions {
 /// without one (2 s at 1 kHz: a controller that late has missed the deadline anyway).
 const MAX_PENDING_ROWS: usize = 2000;
 
+/// Controller rows the join holds at most while their plant rows are awaited (about 1 MB).
+/// More than [`DRAIN_ROWS`], so the plant rows of the first pass are in before the bound
+/// can be reached.
+const MAX_CONTROLLER_ROWS: usize = 4 * MAX_PENDING_ROWS;
+
 /// The join of the two telemetry streams by (epoch, seq) as they are drained: a plant
 /// row goes out once the controller's row of the same tick has come, or once the
 /// controller has answered a later tick (it answers in order, so this one never will),
 /// or after [`MAX_PENDING_ROWS`]. Plant epochs are numbered 0, 1, … as they appear.
+///
+/// Its memory is bounded whatever the pinned controller publishes: at most
+/// [`MAX_CONTROLLER_ROWS`] controller rows wait. A row that cannot be written is counted
+/// in `surplus`, never kept: a repeat of a row taken, a row whose plant row is already out,
+/// one of a plant epoch no plant row has shown when the bound is reached, one beyond the
+/// bound, and at the end every row that joined no plant row.
 #[derive(Default)]
 struct Joiner {
     pending: std::collections::VecDeque<PlantTelemetry>,
@@ -99,16 +110,66 @@ struct Joiner {
     /// The last plant seq written of each epoch.
     released: HashMap<u64, u64>,
     epochs: Vec<u64>,
+    /// Controller rows taken and not written (above).
+    surplus: u64,
+    /// The bound is reached and nothing could be dropped: until a plant row comes or goes,
+    /// nothing can, so a further row is refused without looking again.
+    full: bool,
 }
 
 impl Joiner {
-    fn add_controller(&mut self, c: &ControllerTelemetry) {
-        self.controller.insert((c.epoch, c.seq), *c);
+    /// Takes a controller row to join; false (and counted) if it will not be written.
+    fn add_controller(&mut self, c: &ControllerTelemetry) -> bool {
+        let key = (c.epoch, c.seq);
+        let written = self.released.get(&c.epoch).is_some_and(|&r| c.seq <= r);
+        if written || self.controller.contains_key(&key) {
+            self.surplus += 1;
+            return false;
+        }
+        if self.controller.len() >= MAX_CONTROLLER_ROWS {
+            if !self.full {
+                self.make_room();
+                self.full = self.controller.len() >= MAX_CONTROLLER_ROWS;
+            }
+            if self.full {
+                self.surplus += 1;
+                return false;
+            }
+        }
+        self.controller.insert(key, *c);
         let newest = self.newest.entry(c.epoch).or_insert(c.seq);
         *newest = (*newest).max(c.seq);
+        true
     }
 
-    /// Moves the rows that can be joined into `out`; with `all`, every pending row.
+    /// A plant row, to wait for its controller row.
+    fn add_plant(&mut self, p: &PlantTelemetry) {
+        self.pending.push_back(*p);
+        self.full = false;
+    }
+
+    /// The bound is reached (a flood): drops, counting them, the rows that cannot join
+    /// (their plant row is out) and those of epochs no plant row has shown.
+    fn make_room(&mut self) {
+        let live: std::collections::HashSet<u64> = self
+            .pending
+            .iter()
+            .map(|p| p.epoch)
+            .chain(self.released.keys().copied())
+            .collect();
+        let before = self.controller.len();
+        let released = &self.released;
+        self.controller
+            .retain(|(e, s), _| live.contains(e) && released.get(e).is_none_or(|r| s > r));
+        self.surplus += (before - self.controller.len()) as u64;
+        let waiting: std::collections::HashSet<u64> =
+            self.controller.keys().map(|(e, _)| *e).collect();
+        self.newest
+            .retain(|e, _| live.contains(e) || waiting.contains(e));
+    }
+
+    /// Moves the rows that can be joined into `out`; with `all`, every pending row, and
+    /// the controller rows left over (they joined no plant row) are counted.
     fn release(&mut self, config: &Config, all: bool, out: &mut Vec<Row>) {
         while let Some(p) = self.pending.front().copied() {
             let key = (p.epoch, p.seq);
@@ -120,15 +181,14 @@ impl Joiner {
                 break;
             }
             self.pending.pop_front();
+            self.full = false;
             let c = self.controller.remove(&key);
             self.released.insert(p.epoch, p.seq);
             out.push(joined_row(config, &mut self.epochs, &p, c.as_ref()));
         }
-        if self.controller.len() > 4 * MAX_PENDING_ROWS {
-            // Controller rows whose plant row is already written (or lost) can go.
-            let released = &self.released;
-            self.controller
-                .retain(|(e, s), _| released.get(e).is_none_or(|r| s > r));
+        if all {
+            self.surplus += self.controller.len() as u64;
+            self.controller.clear();
         }
     }
 }
@@ -143,6 +203,8 @@ struct Collected {
     lost_rows: u64,
     /// Telemetry rows from a publisher other than the pinned plant or controller.
     foreign_rows: u64,
+    /// Plant rows of a tick already taken (a repeat, or a seq gone backwards): not written.
+    surplus_plant_rows: u64,
     /// When the last new plant row came in.
     last_row_at: Instant,
     /// The first tick of the current run of consecutive deadline misses.
@@ -155,6 +217,11 @@ struct Collected {
 
 impl Collected {
     fn add_plant(&mut self, p: &PlantTelemetry) {
+        if self.last.is_some_and(|(e, s)| e == p.epoch && p.seq <= s) {
+            // A plant publishes each tick once, in order: this tick is already taken.
+            self.surplus_plant_rows += 1;
+            return;
+        }
         match self.last {
             Some((e, s)) if e == p.epoch && p.seq > s + 1 => self.lost_rows += p.seq - s - 1,
             Some((e, _)) if e != p.epoch => self.lost_rows += p.seq,
@@ -173,7 +240,7 @@ impl Collected {
         }
         self.timing.add_plant(p);
         if let Some(join) = self.join.as_mut() {
-            join.pending.push_back(*p);
+            join.add_plant(p);
         } else {
             // No rows kept (a soak): count and name the events as they come.
             self.faults
@@ -183,10 +250,13 @@ impl Collected {
     }
 
     fn add_controller(&mut self, c: &ControllerTelemetry) {
-        self.timing.add_controller(c);
         if let Some(join) = self.join.as_mut() {
-            join.add_controller(c);
+            // Only the rows that can be written count in the timing figures.
+            if join.add_controller(c) {
+                self.timing.add_controller(c);
+            }
         } else {
+            self.timing.add_controller(c);
             self.faults
                 .count_flags(c.seq, c.flags, c.x1_rad, c.x2_rad_s);
         }
@@ -738,6 +808,7 @@ pub fn run_two_process(
         last: None,
         lost_rows: 0,
         foreign_rows: 0,
+        surplus_plant_rows: 0,
         last_row_at: Instant::now(),
         misses_since: None,
         fallen_at: None,
@@ -1006,6 +1077,8 @@ pub fn run_two_process(
         + collected.foreign_rows;
     let mut timing = loop_timing.timing(probe.as_ref().map(|p| &p.lateness));
     timing.lost_telemetry_rows = lost_rows;
+    timing.surplus_telemetry_rows =
+        collected.surplus_plant_rows + collected.join.as_ref().map_or(0, |j| j.surplus);
     // The first plant process's warm-up (a restarted plant warms up again).
     timing.warmup = collected
         .board
@@ -1210,6 +1283,82 @@ mod tests {
             flags: 0,
             wire_version: afsmc_common::wire::WIRE_VERSION,
         }
+    }
+
+    fn controller_row(epoch: u64, seq: u64) -> ControllerTelemetry {
+        ControllerTelemetry {
+            epoch,
+            seq,
+            t_s: seq as f64 * 1e-3,
+            x1_rad: 0.05,
+            x2_rad_s: 0.0,
+            xd_rad: 0.0,
+            e_rad: -0.05,
+            s: 0.1,
+            u: 0.5,
+            f_hat: 0.0,
+            g_hat: 1.0,
+            h_hat: 0.0,
+            compute_ns: 100,
+            state_age_ns: 100,
+            flags: 0,
+            wire_version: afsmc_common::wire::WIRE_VERSION,
+        }
+    }
+
+    /// A flood from the pinned controller (each row repeated, and rows of a plant epoch
+    /// that does not exist) costs rows, counted, never memory: the join holds at most
+    /// MAX_CONTROLLER_ROWS, and every tick's row is still joined with its controller row.
+    #[test]
+    fn a_flood_of_controller_rows_is_bounded_counted_and_never_written() {
+        let config = Config::default();
+        let mut join = Joiner::default();
+        let mut out = Vec::new();
+        let (epoch, ticks, extra) = (7u64, 3000u64, 50u64);
+        let mut most = 0;
+        for k in 0..ticks {
+            assert!(join.add_controller(&controller_row(epoch, k)));
+            assert!(!join.add_controller(&controller_row(epoch, k)), "a repeat");
+            for i in 1..extra {
+                join.add_controller(&controller_row(!epoch, k * extra + i));
+            }
+            most = most.max(join.controller.len());
+            join.add_plant(&plant_row(epoch, k));
+            join.release(&config, false, &mut out);
+        }
+        join.release(&config, true, &mut out);
+        assert!(most <= MAX_CONTROLLER_ROWS, "held {most}");
+        assert!(join.newest.len() <= 2);
+        assert_eq!(out.len() as u64, ticks, "one row per tick");
+        assert!(out
+            .iter()
+            .enumerate()
+            .all(|(i, r)| r.k == i as u64 && r.epoch == 0 && r.controller.is_some()));
+        assert_eq!(join.surplus, ticks * extra, "every extra row counted, once");
+        assert!(join.controller.is_empty());
+        // A row for a tick already written is counted, not kept.
+        assert!(!join.add_controller(&controller_row(epoch, 5)));
+        assert_eq!(join.surplus, ticks * extra + 1);
+    }
+
+    /// Rows of the plant's own epoch far ahead fill the bound; the ones beyond it are
+    /// refused, and all are counted: none is kept past the bound, none is written.
+    #[test]
+    fn controller_rows_far_ahead_fill_the_bound_and_the_rest_are_refused_and_counted() {
+        let config = Config::default();
+        let mut join = Joiner::default();
+        let mut out = Vec::new();
+        join.add_plant(&plant_row(1, 0));
+        let beyond = 100;
+        for i in 0..MAX_CONTROLLER_ROWS as u64 + beyond {
+            join.add_controller(&controller_row(1, 1_000_000 + i));
+        }
+        assert_eq!(join.controller.len(), MAX_CONTROLLER_ROWS);
+        assert_eq!(join.surplus, beyond);
+        join.release(&config, true, &mut out);
+        assert_eq!(out.len(), 1, "the plant's row, without a controller row");
+        assert!(out[0].controller.is_none());
+        assert_eq!(join.surplus, MAX_CONTROLLER_ROWS as u64 + beyond);
     }
 
     /// The drain takes the pinned publisher's rows and counts another's without using

@@ -293,6 +293,9 @@ pub struct Timing {
     pub duplicate_samples: u64,
     pub out_of_order_samples: u64,
     pub lost_telemetry_rows: u64,
+    /// Telemetry rows taken from the pinned plant or controller and not written: repeats,
+    /// controller rows that joined no plant row, rows beyond the join's bound (a flood).
+    pub surplus_telemetry_rows: u64,
     pub overruns: u64,
     pub first_miss_ticks: Vec<u64>,
     pub worst_miss_tick: Option<u64>,
