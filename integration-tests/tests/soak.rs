@@ -72,8 +72,9 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         "the probe ran: {t}"
     );
 
-    // The stall: the plant holds tick 1500 for 50 ms, so that tick misses its deadline
-    // and at least the 49 deadlines that pass meanwhile are skipped.
+    // The stall: the plant holds tick 1500 for 50 ms before publishing it, so at least the
+    // 49 deadlines that pass meanwhile are skipped, each a miss. The stalled tick itself
+    // may be answered in time: its control deadline counts from its publication.
     let injected: Vec<u64> = soak["faults"]["events"]
         .as_array()
         .unwrap()
@@ -83,7 +84,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         .collect();
     assert_eq!(injected, vec![STALL_TICK], "{}", soak["faults"]);
     assert!(skipped >= STALL_MS - 1, "{skipped} skipped ticks");
-    assert!(misses >= STALL_MS, "{misses} misses");
+    assert!(misses >= skipped, "{misses} misses, {skipped} skipped ticks");
 
     // Exceedances nest, and each histogram's buckets add up to its count.
     for row in soak["exceedance"].as_array().unwrap() {
