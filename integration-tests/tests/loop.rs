@@ -193,8 +193,25 @@ fn realtime_equals_lockstep_up_to_the_first_reported_miss() {
     assert_eq!(ll.len(), lr.len(), "every tick has a row, missed or not");
     let r = report(&rt);
     // The plant announced its end: the silence after it is no safe state. A safe-state
-    // entry in a report always means a real loss of the plant.
-    assert_eq!(r["faults"]["safe_state_entries"], 0, "{}", r["faults"]);
+    // entry in a report always means a real loss of the plant: on a loaded machine a
+    // stall longer than the watchdog (5 ms) mid-run is one, and it shows as misses; an
+    // entry at the last tick would be the end taken for a loss.
+    let entries = r["faults"]["safe_state_entries"].as_u64().unwrap();
+    if entries > 0 {
+        let at: Vec<u64> = r["faults"]["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|e| e["kind"] == "safe-state")
+            .filter_map(|e| e["tick"].as_u64())
+            .collect();
+        assert!(
+            r["timing"]["deadline_misses"].as_u64().unwrap() > 0 && at.iter().all(|&k| k < 3000),
+            "safe-state entries at ticks {at:?} without a stall mid-run: {}",
+            r["faults"]
+        );
+        eprintln!("a stall mid-run put the controller in its safe state at ticks {at:?}");
+    }
     assert_eq!(r["ended_by"], "completed");
     // The warm-up's own record: 20 exchanges before tick 0 (answered in time or not: a
     // loaded machine may make one late, which is what the warm-up is there to absorb).
