@@ -7,6 +7,7 @@ use iceoryx2::service::port_factory::event::PortFactory as EventService;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
 
 use crate::iox::{self, IpcError, ServiceKind};
+use crate::operator::{self, OperatorEvent};
 use crate::wire::{
     ControlInput, ControllerStatus, ControllerTelemetry, PlantState, PlantStatus, PlantTelemetry,
     ServiceNames,
@@ -65,13 +66,17 @@ impl InstanceServices {
 }
 
 /// What a reader of an instance's records holds: the launcher and `afsmc watch` subscribe
-/// to both telemetry streams and both statuses, and publish nothing.
+/// to both telemetry streams, both statuses and the operator's events, and publish nothing.
 #[allow(missing_debug_implementations)]
 pub struct ObserverPort {
     pub plant_telemetry: Subscriber<ipc::Service, PlantTelemetry, ()>,
     pub controller_telemetry: Subscriber<ipc::Service, ControllerTelemetry, ()>,
     pub plant_status: Subscriber<ipc::Service, PlantStatus, ()>,
     pub controller_status: Subscriber<ipc::Service, ControllerStatus, ()>,
+    /// `afsmc/<instance>/operator/events` (docs/wire.md §10): every change and command the
+    /// controller took, with its tick. Its buffer holds [`operator::EVENT_BUFFER`] events.
+    pub operator_events: Subscriber<ipc::Service, OperatorEvent, ()>,
+    pub operator_events_service: PubSubService<ipc::Service, OperatorEvent, ()>,
     // Declared last: dropped after every port.
     pub services: InstanceServices,
 }
@@ -83,7 +88,15 @@ impl ObserverPort {
     pub fn open(node_name: &str, instance: &str) -> Result<Self, IpcError> {
         let services = InstanceServices::open(node_name, instance)?;
         let n = &services.names;
+        let operator_events_service = operator::open_events(services.node(), instance)?;
+        let operator_events = operator_events_service
+            .subscriber_builder()
+            .buffer_size(operator::EVENT_BUFFER)
+            .create()
+            .map_err(|e| IpcError::port("subscriber", &operator::events_service(instance), e))?;
         Ok(Self {
+            operator_events,
+            operator_events_service,
             plant_telemetry: iox::subscriber(
                 &services.plant_telemetry,
                 &n.plant_telemetry,
