@@ -1,12 +1,15 @@
 //! What a run leaves behind: one row per tick, fault counters and events, and the
 //! writers of `telemetry.csv` and `report.json` (docs/report.md).
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 
 use crate::metrics::{TrackingMetrics, TrackingSamples};
 use afsmc_common::flags;
+use afsmc_common::operator::{EventKind, OperatorEvent};
+use afsmc_config::live::{self, LiveError};
 use afsmc_config::Config;
 use serde::Serialize;
 
@@ -98,6 +101,9 @@ pub mod event_kind {
     pub const INJECTED_FAULT: &str = "injected-fault";
     /// A child alive but not doing its part (supervision.stall-timeout-ms).
     pub const STALL: &str = "stall";
+    /// A change or a command of the operator (`afsmc set`, `stop`, `estop`, `resume`, or
+    /// the configuration's `[[schedule]]`) took effect at this tick.
+    pub const OPERATOR: &str = "operator";
 }
 
 /// One entry of `faults.events`.
@@ -320,8 +326,206 @@ pub struct RecordingCost {
 
 /// The schema of `report.json` (docs/report.md). Version 2: `ticks` counts the ticks that
 /// ran, `configured_ticks` the ones asked for, `ended_by` says how the run ended, and
-/// `interrupted` is true whenever it did not complete.
-pub const REPORT_SCHEMA: &str = "afsmc-report/2";
+/// `interrupted` is true whenever it did not complete. Version 3: the `operator` section
+/// (what the operator changed and commanded) and the ending `operator-stop`.
+pub const REPORT_SCHEMA: &str = "afsmc-report/3";
+
+/// How many operator events a run lists in report.json (`operator.event_count` counts
+/// them all): the launcher's memory and the report stay bounded whatever a script sends.
+pub const OPERATOR_EVENTS_LISTED: usize = 10_000;
+
+/// The file of the run folder holding the configuration in force at the run's end.
+pub const CONFIG_AT_END: &str = "config-at-end.toml";
+
+/// What the operator did during a run, as it took effect: the events (docs/wire.md §10)
+/// in the order they came, and the value each changed key had at the end.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OperatorLog {
+    /// The first [`OPERATOR_EVENTS_LISTED`] events. Their `epoch` is numbered as
+    /// telemetry.csv's (0 for the first plant, 1 after its first restart, …).
+    pub events: Vec<OperatorEvent>,
+    /// Every event, listed or not.
+    pub count: u64,
+    /// The last value set of each key since the controller started (a restarted
+    /// controller starts again from config.toml, and its schedule).
+    in_force: BTreeMap<String, f64>,
+}
+
+impl OperatorLog {
+    /// The log of `events`, in order (an in-process run's schedule).
+    pub fn from_events(events: &[OperatorEvent]) -> Self {
+        let mut log = Self::default();
+        for e in events {
+            log.push(e);
+        }
+        log
+    }
+
+    /// One more event.
+    pub fn push(&mut self, e: &OperatorEvent) {
+        self.count += 1;
+        if self.events.len() < OPERATOR_EVENTS_LISTED {
+            self.events.push(*e);
+        }
+        if e.kind == EventKind::Set as u32 && e.new.is_finite() {
+            self.in_force.insert(e.key().to_string(), e.new);
+        }
+    }
+
+    /// The controller was restarted: it read config.toml again, so what was changed
+    /// before is no longer in force (its schedule comes again as new events).
+    pub fn controller_restarted(&mut self) {
+        self.in_force.clear();
+    }
+
+    /// The keys changed and still in force, with their values at the end.
+    pub fn changed(&self) -> impl Iterator<Item = (&str, f64)> {
+        self.in_force.iter().map(|(k, v)| (k.as_str(), *v))
+    }
+
+    /// The first `stop` among the events.
+    pub fn stop(&self) -> Option<&OperatorEvent> {
+        self.events
+            .iter()
+            .find(|e| e.kind == EventKind::Stop as u32)
+    }
+
+    /// The configuration in force at the end: `config` (the run's config.toml) with the
+    /// last value of every key changed set, checked as `afsmc set` checks a change.
+    pub fn config_at_end(&self, config: &Config) -> Result<Config, LiveError> {
+        if self.in_force.is_empty() {
+            return Ok(config.clone());
+        }
+        let table = toml::Table::try_from(config).ok();
+        let pairs: Vec<(String, String)> = self
+            .changed()
+            .map(|(key, new)| {
+                // Each value as the file writes it: an integer key (timing.watchdog-ns)
+                // as an integer, a float as Rust's shortest round-trip form.
+                let integer = table
+                    .as_ref()
+                    .and_then(|t| lookup(t, key))
+                    .is_some_and(toml::Value::is_integer);
+                let text = if integer && new.fract() == 0.0 {
+                    format!("{}", new as i64)
+                } else {
+                    format!("{new:?}")
+                };
+                (key.to_string(), text)
+            })
+            .collect();
+        live::apply(config, &pairs).map(|(after, _)| after)
+    }
+}
+
+fn lookup<'t>(table: &'t toml::Table, key: &str) -> Option<&'t toml::Value> {
+    let mut parts = key.split('.');
+    let mut v = table.get(parts.next()?)?;
+    for p in parts {
+        v = v.as_table()?.get(p)?;
+    }
+    Some(v)
+}
+
+/// Writes `config-at-end.toml` into the run folder `out`: the configuration in force at
+/// the run's end (config.toml itself when nothing changed), whole or not at all. Returns
+/// its file name, or None (said in the log) when it could not be made.
+pub fn write_config_at_end(out: &Path, config: &Config, log: &OperatorLog) -> Option<String> {
+    let path = out.join(CONFIG_AT_END);
+    let end = match log.config_at_end(config) {
+        Ok(end) => end,
+        Err(e) => {
+            tracing::warn!(
+                "no {CONFIG_AT_END}: the changes recorded do not apply to config.toml: {e}"
+            );
+            return None;
+        }
+    };
+    match crate::stream::write_atomically(&path, end.to_toml().as_bytes()) {
+        Ok(()) => Some(CONFIG_AT_END.to_string()),
+        Err(e) => {
+            tracing::warn!("cannot write {}: {e}", path.display());
+            None
+        }
+    }
+}
+
+/// One entry of `operator.events` in report.json.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OperatorEntry {
+    /// The plant epoch, numbered as telemetry.csv's `epoch`.
+    pub epoch: u64,
+    /// The tick it took effect at: the row of telemetry.csv flagged OPERATOR.
+    pub tick: u64,
+    pub t_s: f64,
+    /// set, stop, estop or resume.
+    pub kind: &'static str,
+    /// The key changed, or the command's name.
+    pub key: String,
+    /// Before and after (a `set`); null for a command.
+    pub old: Option<f64>,
+    pub new: Option<f64>,
+    /// "schedule", or "pid N (uid U)".
+    pub by: String,
+    pub by_pid: u32,
+    pub by_uid: u32,
+    /// The command sent → the tick boundary it took effect at (ns); 0 when scheduled.
+    pub latency_ns: u64,
+}
+
+impl OperatorEntry {
+    pub fn of(e: &OperatorEvent) -> Self {
+        let set = e.kind == EventKind::Set as u32;
+        let value = |v: f64| (set && v.is_finite()).then_some(v);
+        Self {
+            epoch: e.epoch,
+            tick: e.tick,
+            t_s: e.t_s,
+            kind: EventKind::from_code(e.kind).map_or("unknown", EventKind::name),
+            key: e.key().to_string(),
+            old: value(e.old),
+            new: value(e.new),
+            by: e.by(),
+            by_pid: e.by_pid,
+            by_uid: e.by_uid,
+            latency_ns: e.latency_ns,
+        }
+    }
+
+    /// The event in words, for `faults.events` and the log.
+    pub fn sentence(&self) -> String {
+        let by = if self.by_pid == 0 {
+            "by the schedule".to_string()
+        } else {
+            format!(
+                "by {}, {:.3} ms after it was sent",
+                self.by,
+                self.latency_ns as f64 / 1e6
+            )
+        };
+        match (self.kind, self.old, self.new) {
+            ("set", Some(old), Some(new)) => format!("{} {old} → {new}, {by}", self.key),
+            ("stop", ..) => format!("stop, {by}: the run ends here"),
+            ("estop", ..) => format!("estop, {by}: the controller holds its safe state"),
+            ("resume", ..) => format!("resume, {by}: the controller steps its law again"),
+            (kind, ..) => format!("{kind} {}, {by}", self.key),
+        }
+    }
+}
+
+/// `report.json`'s `operator` section.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct OperatorSection {
+    /// Every change and command as it took effect (the first [`OPERATOR_EVENTS_LISTED`]).
+    pub events: Vec<OperatorEntry>,
+    /// All of them, listed or not.
+    pub event_count: u64,
+    /// Rows of telemetry.csv flagged ESTOP: ticks held in the safe state by `afsmc estop`.
+    pub estop_ticks: u64,
+    /// The file holding the configuration in force at the end (`config-at-end.toml`),
+    /// or null when it could not be written (and while the run goes).
+    pub config_at_end: Option<String>,
+}
 
 /// How a run ended (`ended_by` in report.json).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -336,6 +540,8 @@ pub enum Ending {
     ChildDeath(String),
     /// A child stayed alive but stalled (supervision.stall-timeout-ms).
     Stall(String),
+    /// `afsmc stop` (from process `by_pid`) took effect at tick `tick`.
+    OperatorStop { by_pid: u32, tick: u64 },
 }
 
 impl Ending {
@@ -346,6 +552,7 @@ impl Ending {
             Ending::Fallen(_) => "fallen",
             Ending::ChildDeath(_) => "child-death",
             Ending::Stall(_) => "stall",
+            Ending::OperatorStop { .. } => "operator-stop",
         }
     }
 
@@ -359,6 +566,9 @@ impl Ending {
                 afsmc_common::time::tick_time_s(*k, period_ns)
             ),
             Ending::ChildDeath(why) | Ending::Stall(why) => why.clone(),
+            Ending::OperatorStop { by_pid, tick } => {
+                format!("stopped by `afsmc stop` (pid {by_pid}) at tick {tick}")
+            }
         }
     }
 }
@@ -389,7 +599,7 @@ pub struct Report {
     pub start_unix_ns: u64,
     /// The ticks the configuration asked for: k = 0..N, N + 1 of them.
     pub configured_ticks: u64,
-    /// completed, signal, fallen, child-death or stall.
+    /// completed, signal, fallen, child-death, stall or operator-stop.
     pub ended_by: &'static str,
     /// The ending in words.
     pub ended_detail: String,
@@ -405,6 +615,8 @@ pub struct Report {
     pub tracking: TrackingMetrics,
     pub timing: Timing,
     pub faults: Faults,
+    /// What the operator changed and commanded (schema 3).
+    pub operator: OperatorSection,
     pub config: serde_json::Value,
 }
 
@@ -426,6 +638,8 @@ impl Report {
         );
         report.recorded_ticks = rows.len() as u64;
         report.ticks = rows.len() as u64;
+        report.operator.estop_ticks =
+            rows.iter().filter(|r| r.flags & flags::ESTOP != 0).count() as u64;
         report
     }
 
@@ -468,8 +682,32 @@ impl Report {
             tracking,
             timing,
             faults,
+            operator: OperatorSection::default(),
             config: serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
         }
+    }
+
+    /// Records what the operator did: the `operator` section, and one `operator` entry
+    /// per event in `faults.events` (the first few, as for every kind). `estop_ticks`
+    /// counts the rows flagged ESTOP; `config_at_end` names the file written, if it was.
+    pub fn with_operator(
+        mut self,
+        log: &OperatorLog,
+        estop_ticks: u64,
+        config_at_end: Option<String>,
+    ) -> Self {
+        let events: Vec<OperatorEntry> = log.events.iter().map(OperatorEntry::of).collect();
+        for e in &events {
+            self.faults
+                .event(e.tick, event_kind::OPERATOR, e.sentence());
+        }
+        self.operator = OperatorSection {
+            events,
+            event_count: log.count,
+            estop_ticks,
+            config_at_end,
+        };
+        self
     }
 
     /// Records how the run ended; `interrupted` follows (true unless it completed).
@@ -657,5 +895,227 @@ pub fn summary(report: &Report) -> String {
         "  deadline misses {} · lost samples {} · rejected samples {} · safe-state entries {} · projection ticks {} · saturated ticks {}",
         tm.deadline_misses, tm.lost_samples, f.rejected_samples, f.safe_state_entries, f.projection_active_ticks, f.saturated_ticks
     );
+    let op = &report.operator;
+    if op.event_count > 0 {
+        let sets = op.events.iter().filter(|e| e.kind == "set").count();
+        let commands = op.events.len() - sets;
+        let _ = writeln!(
+            s,
+            "  operator: {sets} key change{} and {commands} command{}{}{}{}",
+            if sets == 1 { "" } else { "s" },
+            if commands == 1 { "" } else { "s" },
+            if op.event_count > op.events.len() as u64 {
+                format!(" listed, of {} events in all", op.event_count)
+            } else {
+                String::new()
+            },
+            if op.estop_ticks > 0 {
+                format!(" · {} ticks held by estop", op.estop_ticks)
+            } else {
+                String::new()
+            },
+            op.config_at_end
+                .as_deref()
+                .map_or_else(String::new, |f| format!(
+                    " · the configuration at the end is in {f}"
+                ))
+        );
+    }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use afsmc_common::operator::KEY_TEXT;
+
+    fn set(tick: u64, key: &str, old: f64, new: f64) -> OperatorEvent {
+        OperatorEvent {
+            epoch: 0,
+            tick,
+            t_s: tick as f64 * 1e-3,
+            old,
+            new,
+            latency_ns: 0,
+            kind: EventKind::Set as u32,
+            by_pid: 0,
+            by_uid: 0,
+            key_len: 0,
+            key: [0; KEY_TEXT],
+        }
+        .with_key(key)
+    }
+
+    fn command(tick: u64, kind: EventKind, pid: u32) -> OperatorEvent {
+        OperatorEvent {
+            old: f64::NAN,
+            new: f64::NAN,
+            kind: kind as u32,
+            by_pid: pid,
+            by_uid: 1000,
+            latency_ns: 420_000,
+            ..set(tick, kind.name(), 0.0, 0.0)
+        }
+        .with_key(kind.name())
+    }
+
+    /// The lines of `a` that are not in `b`.
+    fn lines_only_in(a: &str, b: &str) -> Vec<String> {
+        let b: Vec<&str> = b.lines().collect();
+        a.lines()
+            .filter(|l| !b.contains(l))
+            .map(str::to_owned)
+            .collect()
+    }
+
+    #[test]
+    fn the_configuration_at_the_end_is_the_start_with_the_last_value_of_each_key_changed() {
+        let config = Config::default();
+        // Nothing changed: config.toml itself.
+        let none = OperatorLog::default();
+        assert_eq!(
+            none.config_at_end(&config).unwrap().to_toml(),
+            config.to_toml()
+        );
+
+        let log = OperatorLog::from_events(&[
+            set(100, "controller.k1", 3.0, 4.0),
+            command(200, EventKind::Estop, 77),
+            // A float that only round-trips in its shortest form, and an integer key.
+            set(300, "controller.k1", 4.0, 0.1 + 0.2),
+            set(300, "timing.watchdog-ns", 5_000_000.0, 7_000_000.0),
+            command(400, EventKind::Resume, 77),
+        ]);
+        assert_eq!(log.count, 5);
+        let end = log.config_at_end(&config).unwrap();
+        assert_eq!(end.controller.k1.to_bits(), (0.1f64 + 0.2).to_bits());
+        assert_eq!(end.timing.watchdog_ns, 7_000_000);
+        // Only those two lines differ from config.toml.
+        let (start, after) = (config.to_toml(), end.to_toml());
+        let mut changed = lines_only_in(&after, &start);
+        changed.sort();
+        assert_eq!(
+            changed,
+            vec!["k1 = 0.30000000000000004", "watchdog-ns = 7000000"],
+            "{after}"
+        );
+        assert_eq!(lines_only_in(&start, &after).len(), 2);
+        // A restarted controller starts again from config.toml.
+        let mut restarted = log.clone();
+        restarted.controller_restarted();
+        assert_eq!(
+            restarted.config_at_end(&config).unwrap().to_toml(),
+            config.to_toml()
+        );
+        assert_eq!(restarted.events.len(), 5, "the record itself stays");
+    }
+
+    #[test]
+    fn config_at_end_toml_is_written_beside_config_toml() {
+        let dir = std::env::temp_dir().join(format!("afsmc-config-at-end-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = Config::default();
+        let log = OperatorLog::from_events(&[set(5, "controller.k1", 3.0, 4.5)]);
+        assert_eq!(
+            write_config_at_end(&dir, &config, &log).as_deref(),
+            Some(CONFIG_AT_END)
+        );
+        let text = std::fs::read_to_string(dir.join(CONFIG_AT_END)).unwrap();
+        let read: Config = toml::from_str(&text).unwrap();
+        assert_eq!(read.controller.k1, 4.5);
+        // A change that the file would refuse is not written (and says so in the log).
+        let bad = OperatorLog::from_events(&[set(5, "controller.k1", 3.0, -1.0)]);
+        std::fs::remove_file(dir.join(CONFIG_AT_END)).unwrap();
+        assert_eq!(write_config_at_end(&dir, &config, &bad), None);
+        assert!(!dir.join(CONFIG_AT_END).exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_report_lists_every_event_and_names_them_in_faults() {
+        let config = Config::default();
+        let mut events = vec![set(5000, "controller.k1", 3.0, 4.0)];
+        events.extend((0..12).map(|i| command(6000 + i, EventKind::Estop, 42)));
+        events.push(command(7000, EventKind::Stop, 42));
+        let log = OperatorLog::from_events(&events);
+        assert_eq!(log.stop().map(|e| e.tick), Some(7000));
+        let report = Report::new(&config, &[], Timing::default(), Faults::default(), false)
+            .ended(&Ending::OperatorStop {
+                by_pid: 42,
+                tick: 7000,
+            })
+            .with_operator(&log, 3, Some(CONFIG_AT_END.into()));
+        assert_eq!(report.schema, "afsmc-report/3");
+        assert_eq!(report.ended_by, "operator-stop");
+        assert_eq!(
+            report.ended_detail,
+            "stopped by `afsmc stop` (pid 42) at tick 7000"
+        );
+        assert!(report.interrupted);
+        let json = serde_json::to_value(&report).unwrap();
+        let op = &json["operator"];
+        assert_eq!(op["events"].as_array().unwrap().len(), 14);
+        assert_eq!(op["event_count"], 14);
+        assert_eq!(op["estop_ticks"], 3);
+        assert_eq!(op["config_at_end"], CONFIG_AT_END);
+        let first = &op["events"][0];
+        for (field, value) in [
+            ("tick", serde_json::json!(5000)),
+            ("kind", serde_json::json!("set")),
+            ("key", serde_json::json!("controller.k1")),
+            ("old", serde_json::json!(3.0)),
+            ("new", serde_json::json!(4.0)),
+            ("by", serde_json::json!("schedule")),
+            ("by_pid", serde_json::json!(0)),
+            ("latency_ns", serde_json::json!(0)),
+        ] {
+            assert_eq!(first[field], value, "{field}");
+        }
+        let stop = &op["events"][13];
+        assert_eq!(stop["kind"], "stop");
+        assert_eq!(stop["old"], serde_json::Value::Null);
+        assert_eq!(stop["new"], serde_json::Value::Null);
+        assert_eq!(stop["by"], "pid 42 (uid 1000)");
+        // faults.events: the first EVENTS_PER_KIND, as for every kind.
+        let named: Vec<&Event> = report
+            .faults
+            .events
+            .iter()
+            .filter(|e| e.kind == event_kind::OPERATOR)
+            .collect();
+        assert_eq!(named.len(), EVENTS_PER_KIND);
+        assert_eq!(named[0].tick, 5000);
+        assert_eq!(named[0].detail, "controller.k1 3 → 4, by the schedule");
+        assert!(named[1]
+            .detail
+            .starts_with("estop, by pid 42 (uid 1000), 0.420 ms"));
+        let printed = summary(&report);
+        assert!(
+            printed.contains(
+                "operator: 1 key change and 13 commands · 3 ticks held by estop · the \
+                 configuration at the end is in config-at-end.toml"
+            ),
+            "{printed}"
+        );
+        assert!(
+            printed.contains("ENDED EARLY: stopped by `afsmc stop` (pid 42) at tick 7000"),
+            "{printed}"
+        );
+    }
+
+    #[test]
+    fn the_list_is_bounded_and_the_count_goes_on() {
+        let mut log = OperatorLog::default();
+        for k in 0..(OPERATOR_EVENTS_LISTED as u64 + 5) {
+            log.push(&set(k, "controller.k1", 3.0, 3.0 + k as f64));
+        }
+        assert_eq!(log.events.len(), OPERATOR_EVENTS_LISTED);
+        assert_eq!(log.count, OPERATOR_EVENTS_LISTED as u64 + 5);
+        let end = log.config_at_end(&Config::default()).unwrap();
+        assert_eq!(
+            end.controller.k1,
+            3.0 + (OPERATOR_EVENTS_LISTED + 4) as f64,
+            "the last value, listed or not"
+        );
+    }
 }
