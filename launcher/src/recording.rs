@@ -8,6 +8,11 @@
 //! plus the tick time t; after a plant restart (a new epoch, t from 0 again) they carry
 //! on from the previous epoch's last tick, so they never go backwards. The message
 //! sequence is k. The header's profile is `afsmc`.
+//!
+//! A run in which the operator changed or commanded something (`afsmc set`, `stop`,
+//! `estop`, `resume`, `[[schedule]]`) has a fourth channel, [`OPERATOR_TOPIC`], created
+//! with its first event: one JSON message per event at the log time of the tick it took
+//! effect at, its sequence the event's number (0, 1, …).
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write as _};
@@ -18,10 +23,15 @@ use std::sync::Arc;
 use afsmc_config::Config;
 use serde::Serialize;
 
-use crate::record::Row;
+use afsmc_common::operator::OperatorEvent;
 
-/// The channels' topics, in the order they are created.
+use crate::record::{OperatorEntry, Row};
+
+/// The channels' topics, in the order they are created: one message per tick on each.
 pub const TOPICS: [&str; 3] = ["/afsmc/state", "/afsmc/control", "/afsmc/telemetry"];
+
+/// The operator's channel: one message per change or command, created with the first.
+pub const OPERATOR_TOPIC: &str = "/operator/events";
 
 /// Why the recording could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -161,12 +171,52 @@ pub fn schemas() -> [(&'static str, serde_json::Value); 3] {
     ]
 }
 
+/// The schema of [`OPERATOR_TOPIC`]: (schema name, schema).
+pub fn operator_schema() -> (&'static str, serde_json::Value) {
+    let integer = |d: &str| serde_json::json!({"type": "integer", "description": d});
+    let text = |d: &str| serde_json::json!({"type": "string", "description": d});
+    (
+        "afsmc.OperatorEvent",
+        schema(
+            "afsmc.OperatorEvent",
+            common_fields(serde_json::json!({
+                "kind": text("set (a key changed), stop, estop or resume"),
+                "key": text("the key changed, or the command's name"),
+                "old": nullable("the key's value before (a set); null for a command"),
+                "new": nullable("the key's value from this tick on (a set); null for a command"),
+                "by": text("who: \"schedule\" ([[schedule]] of the configuration) or \"pid N (uid U)\""),
+                "by_pid": integer("the sender's process id; 0: the schedule"),
+                "by_uid": integer("the sender's Unix user id"),
+                "latency_ns": integer("the command sent → the tick boundary it took effect at (ns); 0 when scheduled"),
+            })),
+        ),
+    )
+}
+
+/// `/operator/events`: k is the tick the change or command took effect at.
+#[derive(Debug, Serialize)]
+struct OperatorMessage {
+    epoch: u64,
+    k: u64,
+    t: f64,
+    kind: &'static str,
+    key: String,
+    old: Option<f64>,
+    new: Option<f64>,
+    by: String,
+    by_pid: u32,
+    by_uid: u32,
+    latency_ns: u64,
+}
+
 /// Log times in ns since the run's start: t, carried on across plant epochs so they
 /// never decrease.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 struct LogClock {
     offset: u64,
     previous: Option<(u64, u64)>,
+    /// Each epoch's offset, for the operator's events of that epoch.
+    offsets: Vec<(u64, u64)>,
 }
 
 impl LogClock {
@@ -177,9 +227,23 @@ impl LogClock {
                 self.offset = (last + period_ns).saturating_sub(t_ns);
             }
         }
+        match self.offsets.last_mut() {
+            Some((epoch, offset)) if *epoch == row.epoch => *offset = self.offset,
+            _ => self.offsets.push((row.epoch, self.offset)),
+        }
         let at = self.offset + t_ns;
         self.previous = Some((row.epoch, at));
         at
+    }
+
+    /// The log time of tick time `t` of `epoch`: as its rows have, or (an epoch with no
+    /// row yet) just after the last row.
+    fn at(&self, epoch: u64, t: f64, period_ns: u64) -> u64 {
+        let t_ns = (t.max(0.0) * 1e9).round() as u64;
+        match self.offsets.iter().rev().find(|(e, _)| *e == epoch) {
+            Some((_, offset)) => offset + t_ns,
+            None => self.previous.map_or(t_ns, |(_, last)| last + period_ns),
+        }
     }
 }
 
@@ -246,6 +310,9 @@ pub struct McapStream {
     writer: Option<mcap::Writer<Tracked>>,
     shared: Arc<TrackedState>,
     channels: [u16; 3],
+    /// The operator's channel, once its first event came.
+    operator_channel: Option<u16>,
+    operator_messages: u64,
     clock: LogClock,
     period_ns: u64,
     start_unix_ns: u64,
@@ -328,6 +395,8 @@ impl McapStream {
             writer: Some(writer),
             shared,
             channels,
+            operator_channel: None,
+            operator_messages: 0,
             clock: LogClock::default(),
             period_ns: config.timing.period_ns,
             start_unix_ns,
@@ -402,6 +471,69 @@ impl McapStream {
         }
         self.messages += 1;
         Ok(())
+    }
+
+    /// Adds one operator event on [`OPERATOR_TOPIC`] (the channel is created with the
+    /// first), at the log time of its tick. Its `epoch` is numbered as the rows'.
+    pub fn push_operator(&mut self, event: &OperatorEvent) -> Result<(), RecordingError> {
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        let channel = match self.operator_channel {
+            Some(c) => c,
+            None => {
+                let (name, schema) = operator_schema();
+                let data = serde_json::to_vec(&schema)?;
+                let added = writer.add_schema(name, "jsonschema", &data).and_then(|id| {
+                    writer.add_channel(id, OPERATOR_TOPIC, "json", &BTreeMap::new())
+                });
+                match added {
+                    Ok(c) => {
+                        self.operator_channel = Some(c);
+                        c
+                    }
+                    Err(e) => return Err(self.fail(e)),
+                }
+            }
+        };
+        let e = OperatorEntry::of(event);
+        let message = OperatorMessage {
+            epoch: e.epoch,
+            k: e.tick,
+            t: e.t_s,
+            kind: e.kind,
+            key: e.key,
+            old: e.old,
+            new: e.new,
+            by: e.by,
+            by_pid: e.by_pid,
+            by_uid: e.by_uid,
+            latency_ns: e.latency_ns,
+        };
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, &message)?;
+        let at = self
+            .start_unix_ns
+            .saturating_add(self.clock.at(e.epoch, e.t_s, self.period_ns));
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: self.operator_messages as u32,
+            log_time: at,
+            publish_time: at,
+        };
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
+            return Err(self.fail(e));
+        }
+        self.operator_messages += 1;
+        Ok(())
+    }
+
+    /// Messages written on [`OPERATOR_TOPIC`].
+    pub fn operator_messages(&self) -> u64 {
+        self.operator_messages
     }
 
     /// Ends the current chunk and hands everything to the file.
@@ -518,6 +650,80 @@ mod tests {
         ];
         let times = log_times(&rows, 1_000_000);
         assert_eq!(times, vec![0, 1_000_000, 2_000_000, 3_000_000, 4_000_000]);
+    }
+
+    #[test]
+    fn operator_events_are_a_fourth_channel_at_the_time_of_their_tick() {
+        use afsmc_common::operator::{EventKind, KEY_TEXT};
+        let dir = std::env::temp_dir().join(format!("afsmc-mcap-operator-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("recording.mcap");
+        let config = Config::default();
+        let start = 1_765_864_800_000_000_000u64;
+        let mut stream = McapStream::create(&path, &config, start).unwrap();
+        let event = |epoch, tick: u64, kind: EventKind, key: &str, old, new| {
+            OperatorEvent {
+                epoch,
+                tick,
+                t_s: tick as f64 * 1e-3,
+                old,
+                new,
+                latency_ns: 7,
+                kind: kind as u32,
+                by_pid: 99,
+                by_uid: 1000,
+                key_len: 0,
+                key: [0; KEY_TEXT],
+            }
+            .with_key(key)
+        };
+        for k in 0..10 {
+            stream.push(&row(0, k, k as f64 * 1e-3)).unwrap();
+        }
+        stream
+            .push_operator(&event(0, 5, EventKind::Set, "controller.k1", 3.0, 4.0))
+            .unwrap();
+        // A plant restart: epoch 1's t starts again at 0, its log times carry on.
+        for k in 0..3 {
+            stream.push(&row(1, k, k as f64 * 1e-3)).unwrap();
+        }
+        stream.flush().unwrap();
+        stream
+            .push_operator(&event(1, 2, EventKind::Stop, "stop", f64::NAN, f64::NAN))
+            .unwrap();
+        assert_eq!(stream.operator_messages(), 2);
+        stream.finish().unwrap();
+
+        let bytes = std::fs::read(&path).unwrap();
+        let ops: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.topic == OPERATOR_TOPIC)
+            .collect();
+        assert_eq!(ops.len(), 2);
+        let schema = ops[0].channel.schema.as_ref().unwrap();
+        assert_eq!(schema.name, "afsmc.OperatorEvent");
+        let set: serde_json::Value = serde_json::from_slice(&ops[0].data).unwrap();
+        assert_eq!(set["k"], 5);
+        assert_eq!(set["key"], "controller.k1");
+        assert_eq!(set["old"], 3.0);
+        assert_eq!(set["new"], 4.0);
+        assert_eq!(set["by"], "pid 99 (uid 1000)");
+        assert_eq!(ops[0].log_time, start + 5_000_000);
+        assert_eq!((ops[0].sequence, ops[1].sequence), (0, 1));
+        let stop: serde_json::Value = serde_json::from_slice(&ops[1].data).unwrap();
+        assert_eq!(stop["kind"], "stop");
+        assert_eq!(stop["old"], serde_json::Value::Null);
+        // Epoch 1's tick 0 was logged at 10 ms (after epoch 0's tick 9), so tick 2 at 12 ms.
+        assert_eq!(ops[1].log_time, start + 12_000_000);
+        // Every field the schema names is in the message, and no other.
+        let (_, schema) = operator_schema();
+        let props = schema["properties"].as_object().unwrap();
+        assert_eq!(props.len(), set.as_object().unwrap().len());
+        assert!(props.keys().all(|k| set.get(k).is_some()), "{set}");
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        assert_eq!(summary.stats.unwrap().channel_count, 4);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
