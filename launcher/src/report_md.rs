@@ -67,6 +67,100 @@ pub fn figures_section(figures: &[Figure]) -> String {
     md
 }
 
+/// Rows of the operator's table in report.md; report.json lists the rest.
+const OPERATOR_ROWS: usize = 100;
+
+/// The "## Operator" section: what the operator changed and commanded, tick by tick,
+/// and where the configuration in force at the end is.
+pub fn operator_section(report: &Report) -> String {
+    let op = &report.operator;
+    let mut md = String::new();
+    let _ = writeln!(md, "\n## Operator\n");
+    let end_file = |md: &mut String, changed: bool| {
+        let _ = match (&op.config_at_end, changed) {
+            (Some(f), true) => writeln!(
+                md,
+                "The configuration in force at the end is [`{f}`]({f}): `config.toml` with the \
+                 changes above (the `[[schedule]]` is kept as it was)."
+            ),
+            (Some(f), false) => writeln!(
+                md,
+                "The configuration in force at the end, [`{f}`]({f}), is `config.toml`."
+            ),
+            (None, _) if report.complete => writeln!(
+                md,
+                "The configuration in force at the end could not be written (see the log)."
+            ),
+            (None, _) => Ok(()),
+        };
+    };
+    if op.event_count == 0 {
+        let _ = writeln!(
+            md,
+            "No changes and no commands: nothing was set by `afsmc set` or `[[schedule]]`, and \
+             no `afsmc stop`, `estop` or `resume` was taken.\n"
+        );
+        end_file(&mut md, false);
+        return md;
+    }
+    let _ = writeln!(
+        md,
+        "Each change and command at the tick it took effect (the row of `telemetry.csv` \
+         flagged OPERATOR). Latency: from the command sent to that tick's boundary.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| tick | t (s) | key or command | old → new | by | latency (ms) |\n|---:|---:|---|---|---|---:|"
+    );
+    let epochs = op.events.iter().any(|e| e.epoch > 0);
+    for e in op.events.iter().take(OPERATOR_ROWS) {
+        let tick = if epochs {
+            format!("{} (epoch {})", e.tick, e.epoch)
+        } else {
+            e.tick.to_string()
+        };
+        let change = match (e.old, e.new) {
+            (Some(old), Some(new)) => format!("{old} → {new}"),
+            _ => "—".to_string(),
+        };
+        let latency = if e.by_pid == 0 {
+            "— (scheduled)".to_string()
+        } else {
+            format!("{:.3}", e.latency_ns as f64 / 1e6)
+        };
+        let key = if e.kind == "set" {
+            format!("`{}`", e.key)
+        } else {
+            format!("**{}**", e.kind)
+        };
+        let _ = writeln!(
+            md,
+            "| {tick} | {:.3} | {key} | {change} | {} | {latency} |",
+            e.t_s, e.by
+        );
+    }
+    md.push('\n');
+    let listed = op.events.len().min(OPERATOR_ROWS) as u64;
+    if op.event_count > listed {
+        let _ = writeln!(
+            md,
+            "The first {listed} of {} events are shown; `report.json` lists {} of them.\n",
+            op.event_count,
+            op.events.len()
+        );
+    }
+    if op.estop_ticks > 0 {
+        let _ = writeln!(
+            md,
+            "{} ticks were held in the safe state by `afsmc estop` (rows flagged ESTOP: \
+             u = `controller.safe-u`, the adaptation frozen).\n",
+            op.estop_ticks
+        );
+    }
+    end_file(&mut md, op.events.iter().any(|e| e.kind == "set"));
+    md
+}
+
 /// Markdown text of the report; `figures` are embedded by their file names.
 pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
     let mut md = String::new();
@@ -181,6 +275,8 @@ pub fn render(report: &Report, figures: &[Figure], files: &[String]) -> String {
     for (name, itse) in PAPER_TABLE_1 {
         let _ = writeln!(md, "| {name} | {itse:.4e} |");
     }
+
+    md.push_str(&operator_section(report));
 
     let tm = &report.timing;
     let _ = writeln!(md, "\n## Timing\n");
@@ -307,6 +403,9 @@ pub fn write_figures_and_markdown(
         .into_iter()
         .map(String::from)
         .collect();
+    if let Some(f) = &report.operator.config_at_end {
+        files.push(f.clone());
+    }
     if outputs.recording.is_some() {
         files.push("recording.mcap".into());
     }
@@ -323,4 +422,88 @@ pub fn write_figures_and_markdown(
         Err(e) => tracing::warn!("cannot write {}: {e}", md_path.display()),
     }
     outputs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::{Ending, Faults, OperatorLog, Timing, CONFIG_AT_END};
+    use afsmc_common::operator::{EventKind, OperatorEvent, KEY_TEXT};
+
+    fn event(tick: u64, kind: EventKind, key: &str, old: f64, new: f64, pid: u32) -> OperatorEvent {
+        OperatorEvent {
+            epoch: 0,
+            tick,
+            t_s: tick as f64 * 1e-3,
+            old,
+            new,
+            latency_ns: if pid == 0 { 0 } else { 1_250_000 },
+            kind: kind as u32,
+            by_pid: pid,
+            by_uid: 1000,
+            key_len: 0,
+            key: [0; KEY_TEXT],
+        }
+        .with_key(key)
+    }
+
+    fn report(log: &OperatorLog, estop_ticks: u64) -> Report {
+        Report::new(
+            &Config::default(),
+            &[],
+            Timing::default(),
+            Faults::default(),
+            false,
+        )
+        .ended(&Ending::Completed)
+        .with_operator(log, estop_ticks, Some(CONFIG_AT_END.into()))
+    }
+
+    #[test]
+    fn the_operator_section_has_one_row_per_event_and_names_the_end_configuration() {
+        let log = OperatorLog::from_events(&[
+            event(5000, EventKind::Set, "controller.k1", 3.0, 4.0, 0),
+            event(6000, EventKind::Estop, "estop", f64::NAN, f64::NAN, 4242),
+            event(6500, EventKind::Resume, "resume", f64::NAN, f64::NAN, 4242),
+        ]);
+        let md = render(&report(&log, 500), &[], &[]);
+        let section = &md[md.find("## Operator").unwrap()..];
+        let section = &section[..section.find("\n## ").unwrap_or(section.len())];
+        assert!(
+            section.contains("| tick | t (s) | key or command | old → new | by | latency (ms) |"),
+            "{section}"
+        );
+        assert!(
+            section
+                .contains("| 5000 | 5.000 | `controller.k1` | 3 → 4 | schedule | — (scheduled) |"),
+            "{section}"
+        );
+        assert!(
+            section.contains("| 6000 | 6.000 | **estop** | — | pid 4242 (uid 1000) | 1.250 |"),
+            "{section}"
+        );
+        assert!(
+            section.contains("| 6500 | 6.500 | **resume** |"),
+            "{section}"
+        );
+        assert!(
+            section.contains("500 ticks were held in the safe state"),
+            "{section}"
+        );
+        assert!(
+            section.contains(
+                "[`config-at-end.toml`](config-at-end.toml): `config.toml` with the changes above"
+            ),
+            "{section}"
+        );
+    }
+
+    #[test]
+    fn a_run_without_the_operator_says_so() {
+        let md = render(&report(&OperatorLog::default(), 0), &[], &[]);
+        let section = &md[md.find("## Operator").unwrap()..];
+        assert!(section.contains("No changes and no commands"), "{section}");
+        assert!(section.contains("is `config.toml`"), "{section}");
+        assert!(!section.contains("| tick |"), "{section}");
+    }
 }

@@ -16,10 +16,12 @@ use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use afsmc_common::flags;
+use afsmc_common::operator::OperatorEvent;
 use afsmc_config::Config;
 
 use crate::metrics::{TrackingAccumulator, TrackingMetrics};
-use crate::record::{Faults, Report, Row, Timing, CSV_HEADER};
+use crate::record::{Faults, OperatorLog, Report, Row, Timing, CSV_HEADER};
 use crate::recording::McapStream;
 
 /// Files are flushed at least this often.
@@ -239,6 +241,10 @@ pub struct SinkEnd {
     pub recording_complete: bool,
     /// The first write that failed, in words.
     pub failure: Option<String>,
+    /// What the operator changed and commanded, as it took effect.
+    pub operator: OperatorLog,
+    /// Rows flagged ESTOP (held in the safe state by `afsmc estop`).
+    pub estop_ticks: u64,
 }
 
 /// What a run writes as it goes (see the module's documentation).
@@ -259,6 +265,8 @@ pub struct RunSink {
     pub faults: Faults,
     pub start_unix_ns: u64,
     pub theta_resumed_from: Option<String>,
+    operator: OperatorLog,
+    estop_ticks: u64,
 }
 
 impl std::fmt::Debug for RunSink {
@@ -298,6 +306,8 @@ impl RunSink {
             faults: Faults::default(),
             start_unix_ns,
             theta_resumed_from,
+            operator: OperatorLog::default(),
+            estop_ticks: 0,
         };
         sink.flush();
         sink.write_partial_report();
@@ -336,6 +346,9 @@ impl RunSink {
             row.controller.map_or(f64::NAN, |c| c.g_hat),
         );
         self.plot.push(row);
+        if row.flags & flags::ESTOP != 0 {
+            self.estop_ticks += 1;
+        }
         if self.failure.is_some() {
             return;
         }
@@ -353,6 +366,27 @@ impl RunSink {
                 self.stop_csv();
             }
         }
+    }
+
+    /// One operator event (docs/wire.md §10), its `epoch` numbered as the rows': kept
+    /// for the report and written to recording.mcap's `/operator/events`.
+    pub fn push_operator(&mut self, event: &OperatorEvent) {
+        self.operator.push(event);
+        if self.failure.is_some() {
+            return;
+        }
+        if let Some(mcap) = self.mcap.as_mut() {
+            if let Err(e) = mcap.push_operator(event) {
+                self.mcap = None;
+                self.fail(format!("{e}"));
+                self.stop_csv();
+            }
+        }
+    }
+
+    /// The controller was restarted: it starts again from config.toml.
+    pub fn controller_restarted(&mut self) {
+        self.operator.controller_restarted();
     }
 
     fn disk_error(&self, file: &str, e: &std::io::Error) -> String {
@@ -424,7 +458,7 @@ impl RunSink {
             .theta_resumed_from
             .clone_from(&self.theta_resumed_from);
         report.recording_failure.clone_from(&self.failure);
-        report
+        report.with_operator(&self.operator, self.estop_ticks, None)
     }
 
     fn write_partial_report(&mut self) {
@@ -467,6 +501,8 @@ impl RunSink {
             },
             recording_complete,
             failure: self.failure,
+            operator: self.operator,
+            estop_ticks: self.estop_ticks,
         }
     }
 }
@@ -477,6 +513,10 @@ pub enum SinkMessage {
     Rows(Vec<Row>),
     /// The faults so far, for the rewritten report.json.
     Faults(Faults),
+    /// Operator events as they came (their epoch numbered as the rows').
+    Operator(Vec<OperatorEvent>),
+    /// The controller was restarted (what the operator changed before is not in force).
+    ControllerRestarted,
 }
 
 /// A [`RunSink`] on its own thread, fed by a channel of 32 batches (of at most 1024 rows): the launcher's drain loop
@@ -512,6 +552,12 @@ impl SinkThread {
                             }
                         }
                         Ok(SinkMessage::Faults(f)) => sink.faults = f,
+                        Ok(SinkMessage::Operator(events)) => {
+                            for e in &events {
+                                sink.push_operator(e);
+                            }
+                        }
+                        Ok(SinkMessage::ControllerRestarted) => sink.controller_restarted(),
                         Err(mpsc::RecvTimeoutError::Timeout) => {}
                         Err(mpsc::RecvTimeoutError::Disconnected) => break,
                     }
