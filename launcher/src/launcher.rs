@@ -1,6 +1,8 @@
 //! The two-process run: starts `afsmc-controller` and `plant-sim` as children on a fresh
 //! instance, supervises them, drains both telemetry streams on its own schedule (it is not
 //! woken per tick, so it does not slow lockstep), and joins them by (epoch, seq) into rows.
+//! It records the operator's events (docs/wire.md §10) as they come, and ends the run on
+//! an `afsmc stop` as it does on SIGINT.
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -12,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::flags;
 use afsmc_common::iox::{self, IpcError};
+use afsmc_common::operator::{self, EventKind, OperatorEvent};
 use afsmc_common::services::{ObserverPort, PeerPin};
 use afsmc_common::time::{tick_count, tick_time_s};
 use afsmc_common::wire::{
@@ -22,7 +25,8 @@ use afsmc_config::PlantKind;
 use iceoryx2::prelude::PortFactory as _;
 
 use crate::record::{
-    event_kind, ChildExit, ControllerColumns, Faults, RecordingCost, Row, Timing, Warmup,
+    event_kind, ChildExit, ControllerColumns, Faults, OperatorEntry, RecordingCost, Row, Timing,
+    Warmup, OPERATOR_EVENTS_LISTED,
 };
 use crate::stream::{RunSink, SinkMessage, SinkThread};
 use crate::timing::{run_probe, LoopTiming, Probe};
@@ -150,6 +154,13 @@ struct Collected {
     fallen_at: Option<u64>,
     /// Counts and events, when no rows are kept.
     faults: Faults,
+    /// The operator's events, the first [`OPERATOR_EVENTS_LISTED`] (and how many came).
+    operator_events: Vec<OperatorEvent>,
+    operator_event_count: u64,
+    /// Events not yet handed to the writer.
+    operator_unsent: Vec<OperatorEvent>,
+    /// The operator's first `stop`: the run ends at the next look.
+    operator_stop: Option<OperatorEvent>,
 }
 
 impl Collected {
@@ -181,6 +192,27 @@ impl Collected {
         }
     }
 
+    /// One operator event: its epoch numbered as the rows' (0, 1, … in order of
+    /// appearance), kept, and logged.
+    fn add_operator(&mut self, e: &OperatorEvent) {
+        let mut e = *e;
+        if let Some(join) = self.join.as_mut() {
+            e.epoch = epoch_index(&mut join.epochs, e.epoch);
+        }
+        let entry = OperatorEntry::of(&e);
+        tracing::info!(tick = e.tick, "operator: {}", entry.sentence());
+        if e.kind == EventKind::Stop as u32 && self.operator_stop.is_none() {
+            self.operator_stop = Some(e);
+        }
+        self.operator_event_count += 1;
+        if self.operator_events.len() < OPERATOR_EVENTS_LISTED {
+            self.operator_events.push(e);
+        }
+        if self.join.is_some() {
+            self.operator_unsent.push(e);
+        }
+    }
+
     fn add_controller(&mut self, c: &ControllerTelemetry) {
         self.timing.add_controller(c);
         if let Some(join) = self.join.as_mut() {
@@ -203,7 +235,17 @@ pub struct LaunchOutcome {
     pub probe: Option<Probe>,
     pub faults: Faults,
     pub fallen_at: Option<u64>,
+    /// Stopped before its end on request: by SIGINT/SIGTERM, or by the operator
+    /// (`operator_stop` then says so).
     pub interrupted: bool,
+    /// The operator's `afsmc stop` that ended the run.
+    pub operator_stop: Option<OperatorEvent>,
+    /// What the operator changed and commanded, as it took effect (docs/wire.md §10), in
+    /// the order the controller published it; at most [`OPERATOR_EVENTS_LISTED`]. Each
+    /// event's `epoch` is numbered as telemetry.csv's (0 for the first plant, …).
+    pub operator_events: Vec<OperatorEvent>,
+    /// Every operator event, listed or not.
+    pub operator_event_count: u64,
     /// A child ended in a way that fails the run, said in words.
     pub failure: Option<String>,
     /// A child alive but stalled (supervision.stall-timeout-ms) was the failure.
@@ -220,6 +262,8 @@ impl std::fmt::Debug for LaunchOutcome {
             .field("faults", &self.faults)
             .field("fallen_at", &self.fallen_at)
             .field("interrupted", &self.interrupted)
+            .field("operator_stop", &self.operator_stop)
+            .field("operator_events", &self.operator_events.len())
             .field("failure", &self.failure)
             .field("recording_failed", &self.recording_failed)
             .field("stalled", &self.stalled)
@@ -674,6 +718,8 @@ pub fn run_two_process(
     let plant_status_rx = &observer.plant_status;
     let plant_service = &observer.services.plant_telemetry;
     let controller_service = &observer.services.controller_telemetry;
+    let operator_rx = &observer.operator_events;
+    let operator_events_name = operator::events_service(instance);
 
     let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
         let (program, log) = match (name, &plant_program) {
@@ -741,6 +787,10 @@ pub fn run_two_process(
         misses_since: None,
         fallen_at: None,
         faults: Faults::default(),
+        operator_events: Vec::new(),
+        operator_event_count: 0,
+        operator_unsent: Vec::new(),
+        operator_stop: None,
     };
     // Telemetry is taken only from the plant's and the controller's pinned publishers: a
     // row from any other is counted and never recorded. At most DRAIN_ROWS of each stream
@@ -788,6 +838,9 @@ pub fn run_two_process(
         while let Ok(Some(s)) = plant_status_rx.receive() {
             c.board.plant.insert(s.pid, *s);
         }
+        while let Ok(Some(e)) = iox::receive(operator_rx, &operator_events_name) {
+            c.add_operator(&e);
+        }
         more
     };
     // The platform baseline: a timer probe on the loop's CPU with its policy, and the
@@ -819,6 +872,8 @@ pub fn run_two_process(
     let started = Instant::now();
     let mut last_progress = Instant::now();
     let mut interrupted = false;
+    // The `afsmc stop` that ended the run (one drained after the run ended did not).
+    let mut operator_stop = None;
     let mut failure = None;
     let mut stalled_child = false;
     let mut safe_entries_seen = 0;
@@ -843,6 +898,12 @@ pub fn run_two_process(
             );
         }
         if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        if let Some(e) = collected.operator_stop {
+            // `afsmc stop`: the run ends here, as on SIGINT.
+            operator_stop = Some(e);
             interrupted = true;
             break;
         }
@@ -893,6 +954,13 @@ pub fn run_two_process(
                 sv.max_restarts
             );
             *child = start_child(name)?;
+            if which == 1 {
+                // The new controller reads config.toml again: earlier changes are gone.
+                rows_out.release(&mut collected, config, false, writer.as_ref(), &faults);
+                if let Some(w) = writer.as_ref() {
+                    w.send(SinkMessage::ControllerRestarted);
+                }
+            }
             continue;
         }
         // Liveness (realtime): a plant that records nothing, or a controller that answers
@@ -974,7 +1042,7 @@ pub fn run_two_process(
             faults.child_exits.push(child.record(last_tick));
         }
     }
-    if interrupted {
+    if interrupted && operator_stop.is_none() {
         faults.event(
             last_tick.unwrap_or(0),
             event_kind::INTERRUPTED,
@@ -994,6 +1062,8 @@ pub fn run_two_process(
         lost_rows,
         fallen_at: fallen_in_telemetry,
         faults: streamed_faults,
+        operator_events,
+        operator_event_count,
         ..
     } = collected;
     let RowsOut {
@@ -1061,6 +1131,9 @@ pub fn run_two_process(
         faults,
         fallen_at,
         interrupted,
+        operator_stop,
+        operator_events,
+        operator_event_count,
         failure,
         stalled,
         recording_failed,
@@ -1096,6 +1169,11 @@ impl RowsOut {
         let (Some(join), Some(writer)) = (collected.join.as_mut(), writer) else {
             return;
         };
+        if !collected.operator_unsent.is_empty() {
+            writer.send(SinkMessage::Operator(std::mem::take(
+                &mut collected.operator_unsent,
+            )));
+        }
         join.release(config, all, &mut self.batch);
         if self.batch.is_empty() {
             return;
@@ -1133,6 +1211,18 @@ impl RowsOut {
     }
 }
 
+/// The number of plant epoch `epoch` in order of appearance (0, 1, …), as telemetry.csv's
+/// `epoch` column has it; a new one is numbered next.
+fn epoch_index(epochs: &mut Vec<u64>, epoch: u64) -> u64 {
+    (match epochs.iter().position(|e| *e == epoch) {
+        Some(i) => i,
+        None => {
+            epochs.push(epoch);
+            epochs.len() - 1
+        }
+    }) as u64
+}
+
 /// One row of the join: the plant's row of a tick with the controller's, if it came
 /// (and was not a rejected state); plant epochs are numbered in the order they appear.
 fn joined_row(
@@ -1141,13 +1231,7 @@ fn joined_row(
     p: &PlantTelemetry,
     c: Option<&ControllerTelemetry>,
 ) -> Row {
-    let index = match epochs.iter().position(|e| *e == p.epoch) {
-        Some(i) => i,
-        None => {
-            epochs.push(p.epoch);
-            epochs.len() - 1
-        }
-    } as u64;
+    let index = epoch_index(epochs, p.epoch);
     let controller_flags = c.map_or(0, |c| c.flags);
     let xd = config.reference.at(p.t_s).xd;
     Row {

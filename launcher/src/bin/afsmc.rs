@@ -485,6 +485,8 @@ fn default_out_dir(config: &Config) -> PathBuf {
 /// The files a run (or a soak) writes into its folder: what `--force` removes.
 const RUN_FILES: &[&str] = &[
     "config.toml",
+    "config-at-end.toml",
+    "config-at-end.toml.tmp",
     "report.json",
     "report.json.tmp",
     "report.md",
@@ -758,7 +760,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         .map_or(0, |d| d.as_nanos() as u64);
     let sink = RunSink::create(&out, &config, start_unix_ns, theta_resumed_from.clone())
         .with_context(|| format!("cannot start writing the run into {}", out.display()))?;
-    let (sink, timing, faults, fallen_at, interrupted, failure, stalled) =
+    let (sink, timing, faults, fallen_at, interrupted, failure, stalled, operator_stop) =
         if config.run.mode == Mode::Inprocess {
             let mut sink = sink;
             let mut n: u32 = 0;
@@ -770,6 +772,9 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 }
                 sink.failure().is_none()
             })?;
+            for e in &o.operator_events {
+                sink.push_operator(e);
+            }
             (
                 Some(sink),
                 Timing::default(),
@@ -778,6 +783,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 o.interrupted,
                 None,
                 false,
+                None,
             )
         } else {
             let o = launcher::run_two_process(
@@ -800,10 +806,15 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 o.interrupted,
                 o.failure,
                 o.stalled,
+                o.operator_stop,
             )
         };
     // How the run ended. A fall ends the run whatever the plant's exit says after it.
     let ending = match (&failure, fallen_at) {
+        _ if operator_stop.is_some() => Ending::OperatorStop {
+            by_pid: operator_stop.map_or(0, |s| s.by_pid),
+            tick: operator_stop.map_or(0, |s| s.tick),
+        },
         _ if interrupted => Ending::Signal,
         (_, Some(k)) => Ending::Fallen(k),
         (Some(why), None) if stalled => Ending::Stall(why.clone()),
@@ -814,8 +825,10 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("the telemetry writer thread ended unexpectedly; see the log above");
     };
     let end = sink.finish();
-    let mut report =
-        Report::from_tracking(&config, end.tracking, timing, faults, interrupted).ended(&ending);
+    let config_at_end = afsmc_launcher::record::write_config_at_end(&out, &config, &end.operator);
+    let mut report = Report::from_tracking(&config, end.tracking, timing, faults, interrupted)
+        .ended(&ending)
+        .with_operator(&end.operator, end.estop_ticks, config_at_end);
     report.complete = end.failure.is_none();
     report.recorded_ticks = end.rows;
     report.ticks = end.rows;
@@ -840,6 +853,10 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
              space (or choose another --out) and run again."
         );
         return Ok(ExitCode::from(1));
+    }
+    if let Ending::OperatorStop { .. } = ending {
+        // A stop the operator asked for, as Ctrl-C is.
+        return Ok(ExitCode::from(130));
     }
     if interrupted {
         return Ok(signals.exit_code());
