@@ -84,7 +84,10 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         .collect();
     assert_eq!(injected, vec![STALL_TICK], "{}", soak["faults"]);
     assert!(skipped >= STALL_MS - 1, "{skipped} skipped ticks");
-    assert!(misses >= skipped, "{misses} misses, {skipped} skipped ticks");
+    assert!(
+        misses >= skipped,
+        "{misses} misses, {skipped} skipped ticks"
+    );
 
     // Exceedances nest, and each histogram's buckets add up to its count.
     for row in soak["exceedance"].as_array().unwrap() {

@@ -759,12 +759,7 @@ pub fn watch(options: &WatchOptions, stop: &Arc<AtomicBool>) -> Result<WatchStat
     let plant_status_rx = &observer.plant_status;
     let controller_status_rx = &observer.controller_status;
     // The operator's events (a late watcher is given the recent ones).
-    let events_service = operator::open_events(observer.services.node(), instance)?;
-    let events_rx = iox::subscriber(
-        &events_service,
-        &operator::events_service(instance),
-        iox::ServiceKind::Sample,
-    )?;
+    let events_rx = &observer.operator_events;
 
     let mut state = WatchState::new(instance, options.window_s);
     let frame_time = Duration::from_secs_f64(1.0 / options.refresh_hz.clamp(0.5, 30.0));
