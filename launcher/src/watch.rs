@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::flags;
 use afsmc_common::iox::{self, IpcError};
-use afsmc_common::operator::{self, Command, EventKind, OperatorEvent};
+use afsmc_common::operator::{Command, EventKind, OperatorEvent};
 use afsmc_common::services::ObserverPort;
 use afsmc_common::wire::{
     ControllerStatus, ControllerTelemetry, PlantStatus, PlantTelemetry, ServiceNames,
@@ -1009,7 +1009,7 @@ mod tests {
                 by_pid: 42,
                 by_uid: 0,
                 key_len: 0,
-                key: [0; operator::KEY_TEXT],
+                key: [0; afsmc_common::operator::KEY_TEXT],
             }
             .with_key("controller.k1");
             state.operator_event(&e);
