@@ -253,11 +253,41 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
     });
     std::fs::write(dir.join("watch-live.txt"), &live).unwrap();
 
+    // The operator at work from the live view: `s` opens the prompt, the line goes to
+    // the controller as `afsmc set` would send it, and the change shows as it took effect.
+    tmux.send_keys("s");
+    tmux.wait_for("the set prompt", |s| s.contains("set> "));
+    tmux.send_keys("controller.k1=4.5");
+    tmux.send_keys("Enter");
+    let changed = tmux.wait_for("the change, at its tick", |s| {
+        s.contains("controller.k1 3 → 4.5, by pid")
+    });
+    let changed_at = number_after(&changed, "set controller.k1=4.5: instance")
+        .or_else(|| {
+            let at = changed.find("controller.k1 3 → 4.5")?;
+            let line_start = changed[..at].rfind('\n').map_or(0, |i| i + 1);
+            number_after(&changed[line_start..], "tick ")
+        })
+        .unwrap_or_else(|| panic!("no tick for the change on screen:\n{changed}"));
+    std::fs::write(dir.join("watch-set.txt"), &changed).unwrap();
+
     // The run goes on undisturbed to its end, and the watcher says it has ended.
     let status = run.wait(BOUND);
     assert!(status.success(), "the watched run failed: {status}");
     let ended = tmux.wait_for("ENDED", |s| s.contains("ENDED:"));
     std::fs::write(dir.join("watch-ended.txt"), &ended).unwrap();
+    // The change is the run's own: its report has it at the tick the view showed.
+    let r = integration_tests::report(&out);
+    let events = r["operator"]["events"].as_array().unwrap();
+    assert_eq!(events.len(), 1, "{}", r["operator"]);
+    assert_eq!(events[0]["key"], "controller.k1");
+    assert_eq!(events[0]["new"], 4.5);
+    assert_eq!(
+        events[0]["tick"].as_f64(),
+        Some(changed_at),
+        "{}",
+        r["operator"]
+    );
 
     // What it shows at the end are the run's own last figures, as telemetry.csv has them.
     let lines = telemetry_lines(&out);
