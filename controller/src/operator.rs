@@ -238,7 +238,9 @@ fn serve(
         }
     }
 
-    while !stop.load(Ordering::Relaxed) {
+    loop {
+        // Once stopping, one pass more: what the loop took last is published and answered.
+        let stopping = stop.load(Ordering::Relaxed);
         // New requests.
         while let Ok(Some(active)) = server.receive() {
             let req: OperatorRequest = *active.payload();
@@ -435,6 +437,9 @@ fn serve(
                     );
                 }
             }
+        }
+        if stopping {
+            break;
         }
         // A sender waits for its tick: look again soon. Else sleep until a client wakes us
         // (or now and then: the stop flag, and scheduled changes' events, which may wait).

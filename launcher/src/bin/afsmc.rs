@@ -939,6 +939,12 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         outcome.faults.clone(),
         outcome.interrupted,
     );
+    if let Some(stop) = outcome.operator_stop {
+        report = report.ended(&Ending::OperatorStop {
+            by_pid: stop.by_pid,
+            tick: stop.tick,
+        });
+    }
     // A soak keeps no rows: the ticks that ran are those timed and those skipped.
     report.ticks = outcome.loop_timing.lateness.count() + outcome.timing.overruns;
     let environment = soak_report_mod::Environment::probe(
