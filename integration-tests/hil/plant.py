@@ -98,7 +98,7 @@ for message, size in [(PlantState, 64), (ControlInput, 48), (PlantTelemetry, 104
 # §4: the flag bits a plant reads (SAFE_STATE) and sets.
 SAFE_STATE, WARMUP_ANSWER = 1 << 0, 1 << 7
 DEADLINE_MISS, CONTROL_REFUSED, FALLEN = 1 << 16, 1 << 17, 1 << 18
-SKIPPED_TICK, INJECTED_FAULT = 1 << 19, 1 << 20
+SKIPPED_TICK, INJECTED_FAULT, ACTUATOR_LIMITED = 1 << 19, 1 << 20, 1 << 21
 
 # §1–2: the iceoryx2 configuration and the options of every service.
 # Per Unix user: the prefix carries the user id, the root is $XDG_RUNTIME_DIR/afsmc-iox2/
@@ -119,12 +119,13 @@ LIBC = ctypes.CDLL(None, use_errno=True)
 
 LEVELS = ["trace", "debug", "info", "warn", "error"]
 LOG_LEVEL = "info"  # --log-level, set by main()
+PROGRAM = "plant.py"  # the name in the log lines, set by main()
 
 
 def log(level, text):
     """To stderr, which the launcher writes to plant.log."""
     if LEVELS.index(level) >= LEVELS.index(LOG_LEVEL):
-        print(f"{level.upper():>5} plant.py: {text}", file=sys.stderr, flush=True)
+        print(f"{level.upper():>5} {PROGRAM}: {text}", file=sys.stderr, flush=True)
 
 
 class Failed(Exception):
@@ -408,11 +409,19 @@ class Pendulum:
 
 
 class Actuation:
-    """timing.delay-ticks and timing.fallback: the u integrated over each tick."""
+    """timing.delay-ticks, timing.fallback and plant.actuator-u-max: the u integrated over
+    each tick."""
 
-    def __init__(self, delay_ticks, fallback):
+    def __init__(self, delay_ticks, fallback, u_max=0.0):
         self.delay, self.fallback = delay_ticks, fallback
+        self.u_max = u_max if u_max > 0 else math.inf
         self.last, self.pending = 0.0, None
+
+    def limit(self, u, flags):
+        """The plant's own actuator limit, after the fallback (as plant-sim): (u, flags)."""
+        if abs(u) > self.u_max:
+            return max(-self.u_max, min(self.u_max, u)), flags | ACTUATOR_LIMITED
+        return u, flags
 
     def apply(self, k, answer):
         if self.delay == 0:
@@ -432,7 +441,9 @@ class Actuation:
 
 
 # --- The run ---------------------------------------------------------------------------
-def run(config, instance, stop):
+def run(config, instance, stop, make_plant=None):
+    """The whole protocol; make_plant(plant_cfg, period_ns, seed) is the plant (Pendulum by
+    default): anything with x1, x2, sample() and advance(u) as Pendulum has."""
     run_cfg, timing, plant_cfg = config["run"], config["timing"], config["plant"]
     faults = config["faults"]
     period_ns = timing["period-ns"]
@@ -457,8 +468,9 @@ def run(config, instance, stop):
                              + " and ".join(missing))
             ports.take_control(0, now_ns() + 1_000_000, stop)  # 1 ms, on the tick's code path
 
-        plant = Pendulum(plant_cfg, period_ns, run_cfg["seed"])
-        actuation = Actuation(timing["delay-ticks"], timing["fallback"])
+        plant = (make_plant or Pendulum)(plant_cfg, period_ns, run_cfg["seed"])
+        actuation = Actuation(timing["delay-ticks"], timing["fallback"],
+                              plant_cfg.get("actuator-u-max", 0.0))
         n = dict(misses=0, skipped=0, lost_telemetry=0, dropped=0, corrupted=0)
 
         def every(key, k):
@@ -493,11 +505,11 @@ def run(config, instance, stop):
                 if timing["missed-tick-policy"] == "skip":  # §5.4
                     while k < ticks and t_start + (k + 1) * period_ns <= deadline + lateness:
                         t, _, f, g, d = plant.sample()
-                        u, _ = actuation.apply_due(None)
+                        u, skip_flags = actuation.limit(*actuation.apply_due(None))
                         n["misses"] += 1
                         n["skipped"] += 1
-                        telemetry(k, t, f, g, d, u, None, 0, 0, DEADLINE_MISS | SKIPPED_TICK,
-                                  False)
+                        telemetry(k, t, f, g, d, u, None, 0, 0,
+                                  skip_flags | DEADLINE_MISS | SKIPPED_TICK, False)
                         plant.advance(u)
                         k += 1
             stalled = k == faults["stall-plant-at-tick"] and faults["stall-plant-ms"] > 0
@@ -520,6 +532,7 @@ def run(config, instance, stop):
                 u, flags = actuation.apply_due(due)
             else:
                 u, flags = actuation.apply(k, answer)  # §5.2 step 4
+            u, flags = actuation.limit(u, flags)
             n["misses"] += bool(flags & DEADLINE_MISS)
             fallen = not abs(plant.x1) <= fallen_angle
             flags |= (INJECTED_FAULT if dropped or corrupted or stalled else 0)
@@ -558,9 +571,12 @@ def load(path):
     return config
 
 
-def main():
-    global LOG_LEVEL
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(make_plant=None, validate=None, program="plant.py", description=None):
+    """The command line, signals and exit codes; make_plant as in run(), validate(config)
+    returns what this plant cannot do with the configuration (exit 2), or nothing."""
+    global LOG_LEVEL, PROGRAM
+    PROGRAM = program
+    parser = argparse.ArgumentParser(description=description or __doc__.splitlines()[0])
     parser.add_argument("--config", default=os.environ.get("AFSMC_CONFIG"),
                         help="the run's config.toml (default: $AFSMC_CONFIG)")
     parser.add_argument("--instance", default=os.environ.get("AFSMC_INSTANCE"),
@@ -575,13 +591,16 @@ def main():
                      "a-z, A-Z, 0-9, '-' and '_'")
     LOG_LEVEL = args.log_level
     config = load(args.config)
+    if validate is not None and (problem := validate(config)):
+        log("error", f"cannot use the configuration {args.config}: {problem}")
+        sys.exit(2)
     iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
 
     stop = []  # the signal that asked us to stop; a list so handlers can set it
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda number, _frame: stop.append(number))
     try:
-        run(config, args.instance, stop)
+        run(config, args.instance, stop, make_plant)
     except (Failed, iox2.PublishSubscribeOpenOrCreateError, iox2.EventOpenOrCreateError) as e:
         log("error", str(e))
         return 1
