@@ -7,6 +7,7 @@
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)]
 
 use std::collections::BTreeMap;
+use std::os::fd::AsRawFd as _;
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -270,4 +271,72 @@ pub fn start_controller(dir: &Path, instance: &str, mode: afsmc_config::Mode) ->
         .stdout(std::fs::File::create(dir.join("controller.log")).expect("log file"))
         .stderr(std::fs::File::create(dir.join("controller.err")).expect("log file"));
     Guard::spawn(command, instance)
+}
+
+/// The interpreter of the Python environment `target/<name>`, with the pinned
+/// `requirements` (a path from the workspace root) installed. Made once per build tree: a
+/// lock file `target/<name>.lock` keeps parallel test processes from racing, and a copy of
+/// the requirements inside says it is complete and current. When it cannot be made the
+/// caller's tests fail and say why; they never skip.
+pub fn pinned_venv(name: &str, requirements: &str) -> PathBuf {
+    let target = workspace_root().join("target");
+    let venv = target.join(name);
+    let requirements = workspace_root().join(requirements);
+    let wanted = std::fs::read_to_string(&requirements).expect("the requirements file");
+    std::fs::create_dir_all(&target).unwrap();
+    let lock = std::fs::File::create(target.join(format!("{name}.lock"))).unwrap();
+    // SAFETY: flock(2) on a descriptor owned by `lock`; closing it releases the lock.
+    let locked = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+    assert_eq!(locked, 0, "cannot lock target/{name}.lock");
+    let marker = venv.join("afsmc-requirements.txt");
+    let python = venv.join("bin").join("python3");
+    if std::fs::read_to_string(&marker).ok() != Some(wanted.clone()) || !python.is_file() {
+        make_venv(name, &venv, &requirements);
+        std::fs::write(&marker, &wanted).unwrap();
+    }
+    drop(lock);
+    python
+}
+
+fn make_venv(name: &str, venv: &Path, requirements: &Path) {
+    let base = std::env::var("AFSMC_PYTHON").unwrap_or_else(|_| "python3".into());
+    let _ = std::fs::remove_dir_all(venv);
+    let step = |what: &str, command: &mut Command| {
+        let out = command.output().unwrap_or_else(|e| {
+            panic!(
+                "these tests need Python 3.11 or newer to make target/{name}: cannot run \
+                 {command:?} ({what}): {e}; install python3 with its venv module, or set \
+                 AFSMC_PYTHON to an interpreter"
+            )
+        });
+        assert!(
+            out.status.success(),
+            "these tests cannot make their Python environment target/{name}: {what} \
+             failed ({}):\n{}{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    step(
+        "Python 3.11 or newer is needed (tomllib); this one is",
+        Command::new(&base).args([
+            "-c",
+            "import sys; print(sys.version); sys.exit(sys.version_info < (3, 11))",
+        ]),
+    );
+    step(
+        "python3 -m venv (on Debian/Ubuntu: apt install python3-venv)",
+        Command::new(&base).args(["-m", "venv"]).arg(venv),
+    );
+    step(
+        &format!(
+            "pip install -r {} (wheels from PyPI)",
+            requirements.display()
+        ),
+        Command::new(venv.join("bin").join("python3"))
+            .args(["-m", "pip", "install", "--disable-pip-version-check"])
+            .args(["--no-input", "--only-binary", ":all:", "-r"])
+            .arg(requirements),
+    );
 }

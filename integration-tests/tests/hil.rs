@@ -8,15 +8,14 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::os::fd::AsRawFd as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
 use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 use integration_tests::{
-    assert_nothing_left, bin, instance, report, run_afsmc, scratch, start_afsmc, telemetry_lines,
-    wait_for_child, workspace_root, Guard,
+    assert_nothing_left, bin, instance, pinned_venv, report, run_afsmc, scratch, start_afsmc,
+    telemetry_lines, wait_for_child, workspace_root, Guard,
 };
 use serde_json::Value;
 
@@ -51,69 +50,10 @@ fn serial() -> MutexGuard<'static, ()> {
 }
 
 /// The interpreter of `target/hil-venv`, with `integration-tests/hil/requirements.txt`
-/// installed. Made once per build tree: a lock file keeps parallel test processes from
-/// racing, and a copy of the requirements inside says it is complete and current.
+/// installed (made once per build tree, `integration_tests::pinned_venv`).
 fn python() -> &'static Path {
     static PYTHON: OnceLock<PathBuf> = OnceLock::new();
-    PYTHON.get_or_init(|| {
-        let target = workspace_root().join("target");
-        let venv = target.join("hil-venv");
-        let requirements = workspace_root().join("integration-tests/hil/requirements.txt");
-        let wanted = std::fs::read_to_string(&requirements).expect("requirements.txt");
-        std::fs::create_dir_all(&target).unwrap();
-        let lock = std::fs::File::create(target.join("hil-venv.lock")).unwrap();
-        // SAFETY: flock(2) on a descriptor owned by `lock`; closing it releases the lock.
-        let locked = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
-        assert_eq!(locked, 0, "cannot lock target/hil-venv.lock");
-        let marker = venv.join("afsmc-requirements.txt");
-        let python = venv.join("bin").join("python3");
-        if std::fs::read_to_string(&marker).ok() != Some(wanted.clone()) || !python.is_file() {
-            make_venv(&venv, &requirements);
-            std::fs::write(&marker, &wanted).unwrap();
-        }
-        drop(lock);
-        python
-    })
-}
-
-fn make_venv(venv: &Path, requirements: &Path) {
-    let base = std::env::var("AFSMC_PYTHON").unwrap_or_else(|_| "python3".into());
-    let _ = std::fs::remove_dir_all(venv);
-    let step = |what: &str, command: &mut Command| {
-        let out = command.output().unwrap_or_else(|e| {
-            panic!(
-                "the HIL tests need Python 3.11 or newer to make target/hil-venv: cannot run \
-                 {command:?} ({what}): {e}; install python3 with its venv module, or set \
-                 AFSMC_PYTHON to an interpreter"
-            )
-        });
-        assert!(
-            out.status.success(),
-            "the HIL tests cannot make their Python environment target/hil-venv: {what} \
-             failed ({}):\n{}{}",
-            out.status,
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    };
-    step(
-        "Python 3.11 or newer is needed (tomllib); this one is",
-        Command::new(&base).args([
-            "-c",
-            "import sys; print(sys.version); sys.exit(sys.version_info < (3, 11))",
-        ]),
-    );
-    step(
-        "python3 -m venv (on Debian/Ubuntu: apt install python3-venv)",
-        Command::new(&base).args(["-m", "venv"]).arg(venv),
-    );
-    step(
-        "pip install -r integration-tests/hil/requirements.txt (wheels from PyPI)",
-        Command::new(venv.join("bin").join("python3"))
-            .args(["-m", "pip", "install", "--disable-pip-version-check"])
-            .args(["--no-input", "--only-binary", ":all:", "-r"])
-            .arg(requirements),
-    );
+    PYTHON.get_or_init(|| pinned_venv("hil-venv", "integration-tests/hil/requirements.txt"))
 }
 
 /// A configuration file: `extra`, with the Python plant as the plant when `python_plant`.
