@@ -11,7 +11,7 @@ use std::os::fd::AsRawFd as _;
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::{Duration, Instant};
 
 /// The workspace root.
@@ -339,4 +339,31 @@ fn make_venv(name: &str, venv: &Path, requirements: &Path) {
             .args(["--no-input", "--only-binary", ":all:", "-r"])
             .arg(requirements),
     );
+}
+
+/// One numeric column of telemetry.csv's `lines` (header first), one value per tick (NaN
+/// where the cell is empty).
+pub fn column(lines: &[String], name: &str) -> Vec<f64> {
+    let index = lines[0]
+        .split(',')
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("telemetry.csv has no column {name}"));
+    lines[1..]
+        .iter()
+        .map(|line| {
+            let cell = line.split(',').nth(index).unwrap();
+            if cell.is_empty() {
+                f64::NAN
+            } else {
+                cell.parse().unwrap()
+            }
+        })
+        .collect()
+}
+
+/// One run at a time within a test binary: realtime runs must not share the CPUs with
+/// each other.
+pub fn serial() -> MutexGuard<'static, ()> {
+    static SERIAL: Mutex<()> = Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }

@@ -10,12 +10,12 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use integration_tests::{
-    assert_nothing_left, bin, instance, pinned_venv, report, run_afsmc, scratch, start_afsmc,
-    telemetry_lines, wait_for_child, workspace_root, Guard,
+    assert_nothing_left, bin, column, instance, pinned_venv, report, run_afsmc, scratch, serial,
+    start_afsmc, telemetry_lines, wait_for_child, workspace_root, Guard,
 };
 use serde_json::Value;
 
@@ -42,12 +42,6 @@ const X1_RAD: f64 = 1e-15;
 /// moved ITSE by 0.2–11.4 %, plant-sim and the Python plant alike. This bound only says
 /// the loop still tracks; the precision claims are the two checks above.
 const REALTIME_RELATIVE: f64 = 0.5;
-
-/// One run at a time: realtime runs must not share the CPUs with each other.
-fn serial() -> MutexGuard<'static, ()> {
-    static SERIAL: Mutex<()> = Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// The interpreter of `target/hil-venv`, with `integration-tests/hil/requirements.txt`
 /// installed (made once per build tree, `integration_tests::pinned_venv`).
@@ -141,25 +135,6 @@ fn print_tracking(title: &str, figures: &[(String, f64, f64, f64)]) {
 /// The first line where two telemetry files differ (0 is the header).
 fn first_difference(a: &[String], b: &[String]) -> Option<usize> {
     (0..a.len().max(b.len())).find(|&i| a.get(i) != b.get(i))
-}
-
-/// One numeric column of telemetry.csv, one value per tick (NaN where the cell is empty).
-fn column(lines: &[String], name: &str) -> Vec<f64> {
-    let index = lines[0]
-        .split(',')
-        .position(|c| c == name)
-        .unwrap_or_else(|| panic!("telemetry.csv has no column {name}"));
-    lines[1..]
-        .iter()
-        .map(|line| {
-            let cell = line.split(',').nth(index).unwrap();
-            if cell.is_empty() {
-                f64::NAN
-            } else {
-                cell.parse().unwrap()
-            }
-        })
-        .collect()
 }
 
 /// The largest per-tick |a − b| of a telemetry column of two runs (rows compared by k).

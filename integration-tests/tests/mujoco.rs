@@ -10,12 +10,12 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
-use std::sync::{Mutex, MutexGuard, OnceLock};
+use std::sync::OnceLock;
 use std::time::Duration;
 
 use integration_tests::{
-    assert_nothing_left, instance, pinned_venv, report, run_afsmc, scratch, telemetry_lines,
-    workspace_root,
+    assert_nothing_left, column, instance, pinned_venv, report, run_afsmc, scratch, serial,
+    telemetry_lines, workspace_root,
 };
 use serde_json::Value;
 
@@ -41,12 +41,6 @@ const LOCKSTEP_X1_RAD: f64 = 1e-10;
 /// measured 0.2-11.4 % on 20 s for either Python plant or plant-sim). As in hil.rs, this
 /// only says the loop still tracks.
 const REALTIME_RELATIVE: f64 = 0.5;
-
-/// One run at a time: realtime runs must not share the CPUs with each other.
-fn serial() -> MutexGuard<'static, ()> {
-    static SERIAL: Mutex<()> = Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// The interpreter of `target/mujoco-venv`, with the MuJoCo plant's pinned requirements.
 fn python() -> &'static Path {
@@ -110,22 +104,6 @@ fn completed(name: &str, mujoco: bool, args: &[&str], extra: &str) -> PathBuf {
         std::fs::read_to_string(out.join("plant.log")).unwrap_or_default()
     );
     out
-}
-
-/// A telemetry column by name (NaN for an empty cell).
-fn column(lines: &[String], name: &str) -> Vec<f64> {
-    let index = lines[0].split(',').position(|c| c == name).unwrap();
-    lines[1..]
-        .iter()
-        .map(|line| {
-            let cell = line.split(',').nth(index).unwrap();
-            if cell.is_empty() {
-                f64::NAN
-            } else {
-                cell.parse().unwrap()
-            }
-        })
-        .collect()
 }
 
 fn max_abs_difference(a: &[f64], b: &[f64]) -> f64 {
