@@ -136,12 +136,14 @@ class CartPole:
         self.data.ctrl[0] = u
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         # MuJoCo resets a simulation whose state or acceleration went bad (NaN, or beyond
-        # 1e10) and only warns: a reset pendulum would look upright again, so stop.
+        # 1e10), and zeroes such a control, and only warns: a reset pendulum would look
+        # upright again, a zeroed u would not be the u applied, so stop.
         for warning in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                        mujoco.mjtWarning.mjWARN_BADQVEL):
+                        mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL):
             if self.data.warning[warning].number > 0:
-                raise wire.Failed(f"MuJoCo reset the simulation at tick {self.k} "
-                                  f"({warning.name}, u = {u} N): the state diverged")
+                raise wire.Failed(f"MuJoCo did not simulate tick {self.k} as asked "
+                                  f"({warning.name}, u = {u} N): a control, state or "
+                                  "acceleration was NaN or beyond 1e10")
         self.k += 1
 
 
