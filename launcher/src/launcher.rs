@@ -380,11 +380,16 @@ struct External {
     seen: (Option<(u64, u64)>, Instant),
     /// Its pid can be checked in /proc (false for a plant in another pid namespace).
     pid_visible: bool,
-    /// Its pid was gone at the last look (confirmed at the next, after one more drain).
-    vanished: bool,
+    /// When its pid was first seen gone. Its final status may still be on its way (through
+    /// a bridge, behind a backlog of telemetry): it is given [`FINAL_STATUS_GRACE`] to come.
+    vanished: Option<Instant>,
     /// Ok after its final status; Err(why) when it went without one.
     gone: Option<Result<(), String>>,
 }
+
+/// How long the final status of an external plant whose process has gone may take to
+/// arrive (a bridge forwards it behind the telemetry it still holds).
+const FINAL_STATUS_GRACE: Duration = Duration::from_secs(2);
 
 /// A child process, or an external plant: after start-up the launcher treats both alike.
 struct Supervised {
@@ -418,7 +423,7 @@ impl Supervised {
                 timeout,
                 seen: (None, Instant::now()),
                 pid_visible: false,
-                vanished: false,
+                vanished: None,
                 gone: None,
             }),
             pid: 0,
@@ -445,15 +450,15 @@ impl Supervised {
             if self.pid != s.pid {
                 self.pid = s.pid;
                 x.pid_visible = alive(s.pid);
-                x.vanished = false;
+                x.vanished = None;
             } else if x.pid_visible && !alive(s.pid) {
-                if x.vanished {
+                let since = *x.vanished.get_or_insert_with(Instant::now);
+                if since.elapsed() >= FINAL_STATUS_GRACE {
                     x.gone = Some(Err(format!(
                         "the external plant (pid {}) ended without a final status",
                         s.pid
                     )));
                 }
-                x.vanished = true;
             }
         }
         if x.gone.is_none() && x.seen.1.elapsed() > x.timeout {
