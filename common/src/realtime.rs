@@ -82,3 +82,33 @@ pub fn apply(config: &RealtimeConfig) -> Vec<String> {
     }
     refused
 }
+
+/// Keeps a helper thread of a real-time process (the controller's command thread) off the
+/// loop's way: the normal policy at nice 10 even when the process runs SCHED_FIFO, and,
+/// when the process is pinned and another CPU exists, every CPU but the loop's. Applies
+/// to the calling thread only; what cannot be applied is left as it is.
+pub fn apply_to_helper_thread(config: &RealtimeConfig) {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; SCHED_OTHER takes priority 0.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    // SAFETY: gettid has no preconditions; setpriority on our own thread id.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+    }
+    // SAFETY: sysconf has no preconditions.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    let set_size = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    let online = usize::try_from(online).unwrap_or(1).min(set_size);
+    if config.pin_cpu && online > 1 {
+        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it
+        // (every index is below `online` ≤ CPU_SETSIZE).
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for cpu in (0..online).filter(|&c| c != config.cpu) {
+                libc::CPU_SET(cpu, &mut set);
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        }
+    }
+}

@@ -3,7 +3,8 @@
 //! is checked, and stages what the loop must do; the loop takes what is due at a tick
 //! boundary, with one atomic load per tick when nothing is staged and no allocation or
 //! wait ever (a `try_lock` the command thread holds for microseconds). The thread then
-//! publishes the events and answers with the tick the command took effect at.
+//! publishes the events and answers with the tick the command took effect at. The thread
+//! runs at the normal policy, nice 10, on every CPU but the loop's when there is another.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -163,6 +164,8 @@ pub fn start(
     let handle = std::thread::Builder::new()
         .name("operator".into())
         .spawn(move || {
+            // Off the loop's CPU and below its priority: the loop is what must keep time.
+            afsmc_common::realtime::apply_to_helper_thread(&config.realtime);
             if let Err(e) = serve(&instance, config, &shared, &stop) {
                 tracing::error!(
                     "the operator's commands are not served: {:#}",
