@@ -106,6 +106,11 @@ fn a_live_change_equals_the_same_change_scheduled_and_refused_ones_change_nothin
     let (code, _, err) = afsmc(&["set", "--instance", &inst, "controller.k1"]);
     assert_eq!(code, 2, "{err}");
     another_user_cannot_operate(&inst);
+    // The value in force before the change (a `get` after it would race the end of the
+    // run: in lockstep the 5,000 ticks after the change take a fraction of a second; the
+    // realtime test below reads a changed value back).
+    let (code, out, _) = afsmc(&["get", "--instance", &inst, "controller.k1"]);
+    assert_eq!((code, out.trim()), (0, "controller.k1 = 3"));
 
     let (code, out, err) = afsmc(&[
         "set",
@@ -120,8 +125,6 @@ fn a_live_change_equals_the_same_change_scheduled_and_refused_ones_change_nothin
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("set at tick 5000"), "{out}");
     assert!(out.contains("controller.k1 3 → 4.5"), "{out}");
-    let (code, out, _) = afsmc(&["get", "--instance", &inst, "controller.k1"]);
-    assert_eq!((code, out.trim()), (0, "controller.k1 = 4.5"));
     let status = guard.wait(BOUND);
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(status.success(), "{status}\n{text}");
@@ -256,6 +259,11 @@ fn estop_holds_the_safe_state_until_resume_twenty_times() {
         let end = out.find(" ms after").expect("a latency");
         out[..end].rsplit(' ').next().unwrap().parse().unwrap()
     };
+    // A changed value is what `get` reads back (the watchdog: a key no tick here tests).
+    let (code, out, err) = afsmc(&["set", "--instance", &inst, "timing.watchdog-ns=6000000"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let (code, out, _) = afsmc(&["get", "--instance", &inst, "timing.watchdog-ns"]);
+    assert_eq!((code, out.trim()), (0, "timing.watchdog-ns = 6000000"));
     let mut spans = Vec::new();
     let mut latencies = Vec::new();
     for _ in 0..20 {
