@@ -44,3 +44,7 @@ pub const ACTUATOR_LIMITED: u32 = 1 << 21;
 /// Plant, also in PlantState: the rate x2 is not measured (`x2_rad_s` is NaN); only the
 /// angle is. The controller estimates the rate from the angle (`controller.rate-estimate`).
 pub const RATE_NOT_MEASURED: u32 = 1 << 22;
+/// Plant, on a state only: this is the run's last tick (k = N, or the pendulum fell at it);
+/// the plant's final status follows. A controller does not take the silence after it for
+/// a lost plant (docs/wire.md §5.8). Never in telemetry.
+pub const LAST_TICK: u32 = 1 << 24;

@@ -40,7 +40,7 @@
 //!         Take::Control { input, received_ns } => {
 //!             (Some(input.u), received_ns.saturating_sub(input.state_publish_ns))
 //!         }
-//!         Take::Missed | Take::Interrupted => (None, 0),
+//!         Take::Missed | Take::Rejected | Take::Interrupted => (None, 0),
 //!     };
 //!     let missed = !answer.is_some_and(f64::is_finite);
 //!     let u = if missed { last_u } else { answer.unwrap_or(last_u) };
@@ -165,6 +165,10 @@ pub enum Take {
     },
     /// No control for that seq by the deadline.
     Missed,
+    /// The controller rejected that state (not finite, or beyond its physical limits, as
+    /// a fallen pendulum is) and said so at once, flagged REJECTED_STATE, with no output
+    /// of its law: the tick has no control, and the fallback applies now.
+    Rejected,
     /// The stop flag was raised while waiting.
     Interrupted,
 }
@@ -389,6 +393,9 @@ impl PlantPort {
                     return Ok(Take::Missed);
                 }
                 self.answered = Some(seq);
+                if input.flags & flags::REJECTED_STATE != 0 {
+                    return Ok(Take::Rejected);
+                }
                 return Ok(Take::Control { input, received_ns });
             }
             let now = iox::monotonic_ns();
@@ -524,7 +531,7 @@ mod tests {
         };
         let u_of = |take: Take| match take {
             Take::Control { input, .. } => Some(input.u),
-            Take::Missed | Take::Interrupted => None,
+            Take::Missed | Take::Rejected | Take::Interrupted => None,
         };
         iox::send(&control, answer(0, 1.0), &names.control).unwrap();
         iox::send(&control, answer(1, 2.0), &names.control).unwrap();

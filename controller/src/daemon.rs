@@ -106,6 +106,8 @@ pub fn run(
     let mut last: Option<(u64, u64)> = None;
     // Rejected samples of the current epoch since the last accepted one.
     let mut rejected_in_gap = 0u64;
+    // The epoch whose plant flagged its last tick on the newest state (wire.md §5.8).
+    let mut announced_end: Option<u64> = None;
     let mut safe = false;
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
     let mut next_status_ns = iox::monotonic_ns();
@@ -154,8 +156,11 @@ pub fn run(
         }
 
         if count == 0 {
-            let ended =
-                |port: &mut ControlPort| last.is_some_and(|(epoch, _)| port.plant_finished(epoch));
+            let ended = |port: &mut ControlPort| {
+                last.is_some_and(|(epoch, _)| {
+                    announced_end == Some(epoch) || port.plant_finished(epoch)
+                })
+            };
             if wake == iox::Wake::Timeout && !lockstep && last.is_some() && !ended(&mut port) {
                 // Watchdog: no state for longer than timing.watchdog-ns, and the plant
                 // did not announce the end of its run: the plant is lost.
@@ -212,6 +217,11 @@ pub fn run(
         // the loop's state before the whole sample is found valid. A rejected sample
         // changes nothing but its counters (and is recorded, flagged, in telemetry).
         let period_ok = sample.period_ns == config.timing.period_ns;
+        // The plant announces its last tick on its state (LAST_TICK): the silence after it
+        // is the end of the run, not a lost plant. Any later state of the epoch re-arms.
+        if sample.wire_version == WIRE_VERSION && period_ok {
+            announced_end = (sample.flags & flags::LAST_TICK != 0).then_some(sample.epoch);
+        }
         let observation = if sample.wire_version == WIRE_VERSION && period_ok {
             tick.validate(sample.seq, sample.x1_rad, sample.x2_rad_s)
         } else {
@@ -264,6 +274,30 @@ pub fn run(
             last = Some((sample.epoch, sample.seq));
         } else if in_sequence.is_some() {
             rejected_in_gap += 1;
+        }
+        // A well-formed state of this plant, next in its sequence, whose values were
+        // rejected (not finite, or beyond the physical limits: a fallen pendulum) is
+        // answered at once, flagged REJECTED_STATE, so the plant applies its fallback now
+        // instead of waiting out its deadline (in lockstep, the whole lockstep timeout).
+        // A state of another version or period, or with a seq out of sequence, is not.
+        let next_in_sequence = match in_sequence {
+            Some(gap) => gap == rejected_in_gap.saturating_sub(1),
+            None => sample.seq == 0,
+        };
+        if observation.is_none()
+            && sample.wire_version == WIRE_VERSION
+            && period_ok
+            && next_in_sequence
+        {
+            port.publish_control(ControlInput {
+                epoch: sample.epoch,
+                seq: sample.seq,
+                state_publish_ns: sample.publish_ns,
+                publish_ns: iox::monotonic_ns(),
+                u: live.safe_u,
+                flags: flags::REJECTED_STATE,
+                wire_version: WIRE_VERSION,
+            })?;
         }
         // A tick boundary: what the operator staged for this tick takes effect now, before
         // the law takes the state (only at an accepted state: a rejected one, whatever

@@ -96,8 +96,9 @@ for message, size in [(PlantState, 64), (ControlInput, 48), (PlantTelemetry, 104
     assert ctypes.sizeof(message) == size and ctypes.alignment(message) == 8, message
 
 # §4: the flag bits a plant reads (SAFE_STATE) and sets.
-SAFE_STATE, WARMUP_ANSWER = 1 << 0, 1 << 7
+SAFE_STATE, REJECTED_STATE, WARMUP_ANSWER = 1 << 0, 1 << 5, 1 << 7
 DEADLINE_MISS, CONTROL_REFUSED, FALLEN = 1 << 16, 1 << 17, 1 << 18
+LAST_TICK = 1 << 24  # §4: on the state of the run's last tick (§5.8)
 SKIPPED_TICK, INJECTED_FAULT, ACTUATOR_LIMITED = 1 << 19, 1 << 20, 1 << 21
 
 # §1–2: the iceoryx2 configuration and the options of every service.
@@ -239,11 +240,11 @@ class Ports:
             missing.append("the launcher's telemetry subscriber")
         return missing
 
-    def publish_state(self, seq, t_s, x1, x2):
+    def publish_state(self, seq, t_s, x1, x2, flags=0):
         """§5.2 step 2: the state, then its notification; returns the publish time."""
         published = now_ns()
         self.state.send_copy(PlantState(self.epoch, seq, self.period_ns, published, t_s,
-                                        x1, x2, 0, WIRE_VERSION))
+                                        x1, x2, flags, WIRE_VERSION))
         self.state_notifier.notify()
         return published
 
@@ -294,6 +295,8 @@ class Ports:
                     self.counts["late"] += 1
                     return None, 0
                 self.answered = seq
+                if control.flags & REJECTED_STATE:  # §5.2: no control for this tick
+                    return None, 0
                 return control.u, received - control.state_publish_ns
             now = now_ns()
             if now >= deadline_ns or stop:
@@ -521,7 +524,10 @@ def run(config, instance, stop, make_plant=None):
             n["corrupted"] += corrupted
             answer, rtt = None, 0
             if not dropped:  # §5.2 steps 2–3
-                published = ports.publish_state(k, t, math.nan if corrupted else x1m, x2m)
+                # §5.8: the last tick (N, or the pendulum has fallen) is announced on its state.
+                last = k == ticks or not abs(plant.x1) <= fallen_angle
+                published = ports.publish_state(k, t, math.nan if corrupted else x1m, x2m,
+                                                LAST_TICK if last else 0)
                 if lockstep:
                     answer, rtt = ports.take_control(k, published + lockstep_timeout_ns, stop)
                 elif timing["delay-ticks"] == 0:
@@ -541,6 +547,7 @@ def run(config, instance, stop, make_plant=None):
             if fallen:
                 log("error", f"the pendulum fell at tick {k}: |x1| = {abs(plant.x1)} rad "
                              "passed limits.fallen-angle-rad")
+                k += 1  # tick k ran: k + 1 ticks
                 break
             if k < ticks:
                 plant.advance(u)  # step 6

@@ -186,40 +186,38 @@ fn the_controller_rejects_bad_states_and_never_answers_old_ones() {
         let t = seq as f64 / 1000.0;
         let published = port.publish_state(seq, t, x1, x2, 0).unwrap();
         // A bound against hangs; an unanswered state waits it out.
-        match port
-            .take_control(seq, published + 300_000_000, &stop)
+        port.take_control(seq, published + 300_000_000, &stop)
             .unwrap()
-        {
-            Take::Control { input, .. } => Some(input.u),
-            _ => None,
-        }
     };
+    let answered = |t: &Take| matches!(t, Take::Control { .. });
     assert!(
-        exchange(0, 0.05, 0.0).is_some(),
+        answered(&exchange(0, 0.05, 0.0)),
         "a valid state is answered"
     );
+    // Rejected states next in the sequence are told so at once (REJECTED_STATE), so
+    // the plant need not wait out its deadline.
     assert!(
-        exchange(1, 2.0, 0.0).is_none(),
+        matches!(exchange(1, 2.0, 0.0), Take::Rejected),
         "an angle beyond limits.max-angle-rad is rejected"
     );
     assert!(
-        exchange(2, f64::NAN, 0.0).is_none(),
+        matches!(exchange(2, f64::NAN, 0.0), Take::Rejected),
         "a state that is not finite is rejected"
     );
     assert!(
-        exchange(3, 0.05, 25.0).is_none(),
+        matches!(exchange(3, 0.05, 25.0), Take::Rejected),
         "a rate beyond limits.max-rate-rad-s is rejected"
     );
-    assert!(exchange(4, 0.05, 0.0).is_some());
+    assert!(answered(&exchange(4, 0.05, 0.0)));
     assert!(
-        exchange(2, 0.05, 0.0).is_none(),
+        matches!(exchange(2, 0.05, 0.0), Take::Missed),
         "a sequence number going backwards is not answered"
     );
     assert!(
-        exchange(4, 0.05, 0.0).is_none(),
+        matches!(exchange(4, 0.05, 0.0), Take::Missed),
         "a repeated sample is not answered twice"
     );
-    assert!(exchange(5, 0.05, 0.0).is_some(), "the loop goes on");
+    assert!(answered(&exchange(5, 0.05, 0.0)), "the loop goes on");
     let mut last = None;
     while let Ok(Some(s)) = status_rx.receive() {
         last = Some(*s);
@@ -242,6 +240,66 @@ fn the_controller_rejects_bad_states_and_never_answers_old_ones() {
     );
     drop(controller);
     drop((status_rx, status_service, node, port));
+    assert_nothing_left(&inst);
+}
+
+/// The last tick is announced on its state (`LAST_TICK`): the silence after it is the end
+/// of the run, not a lost plant, even before the plant's final status comes (before: at
+/// load 12 the final status came more than the 5 ms watchdog after the last tick, and a
+/// good realtime run reported a safe-state entry at its last tick). A later state of the
+/// epoch re-arms the watchdog: a plant silent after it is lost.
+#[test]
+fn a_state_flagged_last_tick_ends_the_run_without_a_safe_state() {
+    let dir = scratch("lasttick");
+    let inst = instance("lasttick");
+    let stop = AtomicBool::new(false);
+    let mut port = PlantPort::open(&inst, 1_000_000, 11).unwrap();
+    let mut controller = start_controller(&dir, &inst, Mode::Realtime);
+    let start = Instant::now();
+    while !(port.peers().state_subscriber
+        && port.peers().control_publisher
+        && port.peers().state_listener)
+    {
+        assert!(start.elapsed() < BOUND, "the controller did not connect");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut exchange = |seq: u64, state_flags: u32| {
+        let published = port
+            .publish_state(seq, seq as f64 / 1000.0, 0.05, 0.0, state_flags)
+            .unwrap();
+        // A bound against hangs only: the answer ends the wait.
+        let answer = port
+            .take_control(seq, published + BOUND.as_nanos() as u64, &stop)
+            .unwrap();
+        assert!(matches!(answer, Take::Control { .. }), "seq {seq} answered");
+    };
+    for seq in 0..3 {
+        exchange(seq, 0);
+    }
+    exchange(3, flags::LAST_TICK);
+    // Forty watchdogs (5 ms each) of silence after the announced last tick.
+    std::thread::sleep(Duration::from_millis(200));
+    // A state after it re-arms the watchdog; then silence is a lost plant.
+    exchange(4, 0);
+    let silent = Instant::now();
+    while port.counters.safe_state == 0 {
+        assert!(
+            silent.elapsed() < BOUND,
+            "no safe state after the plant went silent"
+        );
+        let _ = port.take_control(5, iox::monotonic_ns() + 5_000_000, &stop);
+    }
+    controller.signal(libc::SIGTERM);
+    assert!(controller.wait(BOUND).success(), "a clean stop exits 0");
+    // The counters of its last status, as its last log line gives them.
+    let said = std::fs::read_to_string(dir.join("controller.err")).unwrap();
+    assert!(
+        said.contains("answered=5 ") && said.contains(" safe_state_entries=1 "),
+        "five states answered, and one safe state: after the silence that followed seq 4, \
+         never after the announced last tick: {said}"
+    );
+    drop(controller);
+    drop(port);
     assert_nothing_left(&inst);
 }
 

@@ -319,6 +319,12 @@ impl PlantTick {
         self.last_tick
     }
 
+    /// Whether `sample`'s tick is the run's last: tick N, or a tick at which the pendulum
+    /// has fallen (then [`PlantTick::settle`] ends the run there).
+    pub fn is_last(&self, sample: &PlantSample) -> bool {
+        sample.k >= self.last_tick || self.limits.fallen(sample.x[0])
+    }
+
     /// The state of the current tick (draws the tick's random values: once per tick).
     pub fn sample(&mut self) -> PlantSample {
         self.plant.sample()

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use afsmc_common::plant_port::{PlantPort, Take};
+use afsmc_common::plant_port::{PlantPort, StartupError, Take};
 use afsmc_common::time::{every, tick_count};
 use afsmc_common::wire::{check_instance_name, PlantStatus, PlantTelemetry, WIRE_VERSION};
 use afsmc_common::{flags, iox};
@@ -111,11 +111,25 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
         mode = config.run.mode.name(),
         "waiting for the controller and the telemetry subscriber"
     );
-    port.wait_for_peers(
+    let signal_ending = || {
+        Ended::Signal(if terminated.load(Ordering::Relaxed) {
+            signal_hook::consts::SIGTERM
+        } else {
+            signal_hook::consts::SIGINT
+        })
+    };
+    match port.wait_for_peers(
         Duration::from_millis(config.timing.startup_timeout_ms),
         config.timing.wait_for_telemetry_subscriber,
         &stop,
-    )?;
+    ) {
+        // A signal during the handshake is a stop like any other (128 + the signal).
+        Err(StartupError::Interrupted) => {
+            tracing::info!("stopped by a signal while waiting for the controller");
+            return Ok(signal_ending());
+        }
+        other => other?,
+    }
 
     let lockstep = config.run.mode == Mode::Lockstep;
     let ticks = tick_count(config.run.duration_s, period_ns);
@@ -185,12 +199,18 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             counts.dropped += 1;
             iox::monotonic_ns()
         } else {
+            // The last tick is announced on its state (LAST_TICK, wire.md §5.8).
+            let last = if plant.is_last(&sample) {
+                flags::LAST_TICK
+            } else {
+                0
+            };
             port.publish_state(
                 k,
                 sample.t,
                 x1_published,
                 sample.measured[1],
-                sample.state_flags,
+                sample.state_flags | last,
             )?
         };
 
@@ -245,6 +265,8 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
                 x1_rad = sample.x[0],
                 "the pendulum fell: |x1| passed limits.fallen-angle-rad"
             );
+            // Tick k ran (its row is published): the count of ticks is k + 1.
+            k += 1;
             break;
         }
         k += 1;
@@ -261,12 +283,7 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
         "finished"
     );
     if stop.load(Ordering::Relaxed) {
-        let signal = if terminated.load(Ordering::Relaxed) {
-            signal_hook::consts::SIGTERM
-        } else {
-            signal_hook::consts::SIGINT
-        };
-        return Ok(Ended::Signal(signal));
+        return Ok(signal_ending());
     }
     Ok(Ended::Completed)
 }
@@ -329,7 +346,7 @@ fn take(
             Some(input.u),
             received_ns.saturating_sub(input.state_publish_ns),
         ),
-        Take::Missed | Take::Interrupted => (None, 0),
+        Take::Missed | Take::Rejected | Take::Interrupted => (None, 0),
     })
 }
 
