@@ -155,6 +155,62 @@ pub fn run_afsmc(args: &[&str], instance: &str, limit: Duration) -> (ExitStatus,
     (status, text)
 }
 
+/// `afsmc tune` on `base` (a TOML file) with `flags`; the profile written (its "Found by"
+/// line left out, as it names the command) and the output. Fails unless it exited 0.
+pub fn tune(
+    dir: &Path,
+    name: &str,
+    base: &str,
+    flags: &[&str],
+    limit: Duration,
+) -> (String, String) {
+    let cfg = dir.join(format!("{name}-base.toml"));
+    std::fs::write(&cfg, base).unwrap();
+    let out = dir.join(format!("{name}.toml"));
+    let inst = instance(name);
+    let (cfg, out_text) = (cfg.display().to_string(), out.display().to_string());
+    let mut args = vec!["tune", "--config", &cfg, "--out", &out_text];
+    args.extend_from_slice(flags);
+    let (status, text) = run_afsmc(&args, &inst, limit);
+    assert!(status.success(), "afsmc {args:?} failed: {status}\n{text}");
+    let profile = std::fs::read_to_string(&out).unwrap();
+    let profile = profile
+        .lines()
+        .filter(|l| !l.starts_with("# Found by:"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    (profile, text)
+}
+
+/// The number of `--instance PREFIX` runs the tuner started: the evaluations times the
+/// scenarios.
+pub fn tune_runs(output: &str, scenarios: usize) -> usize {
+    let evaluations: usize = output
+        .lines()
+        .find_map(|l| {
+            l.split_once(" evaluations in ")
+                .map(|(n, _)| n.trim().to_string())
+        })
+        .and_then(|n| n.rsplit(' ').next().and_then(|n| n.parse().ok()))
+        .unwrap_or_else(|| panic!("no \"N evaluations in\" line:\n{output}"));
+    evaluations * scenarios
+}
+
+/// Nothing of the runs `prefix-1` … `prefix-runs` is left: no iceoryx2 service or node, no
+/// temporary folder.
+pub fn assert_tune_left_nothing(prefix: &str, runs: usize) {
+    for n in 1..=runs + 1 {
+        assert_nothing_left(&format!("{prefix}-{n}"));
+    }
+    let left: Vec<String> = std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&format!("afsmc-{prefix}-")))
+        .collect();
+    assert!(left.is_empty(), "temporary folders left behind: {left:?}");
+}
+
 /// Asserts that nothing of `instance` is left in iceoryx2 (services, nodes).
 pub fn assert_nothing_left(instance: &str) {
     let left = afsmc_common::iox::instance_resources(instance);

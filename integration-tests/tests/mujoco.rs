@@ -14,8 +14,8 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 use integration_tests::{
-    assert_nothing_left, column, instance, pinned_venv, report, run_afsmc, scratch, serial,
-    telemetry_lines, workspace_root,
+    assert_nothing_left, assert_tune_left_nothing, column, instance, pinned_venv, report,
+    run_afsmc, scratch, serial, telemetry_lines, tune, tune_runs, workspace_root,
 };
 use serde_json::Value;
 
@@ -41,6 +41,16 @@ const LOCKSTEP_X1_RAD: f64 = 1e-10;
 /// measured 0.2-11.4 % on 20 s for either Python plant or plant-sim). As in hil.rs, this
 /// only says the loop still tracks.
 const REALTIME_RELATIVE: f64 = 0.5;
+
+/// `afsmc tune` on the MuJoCo plant for the `rig` masses, in CI: 30 evaluations of one
+/// 10 s lockstep run each. In process on plant-sim the same search found ITSE(10 s)
+/// 7.5e-6 (docs/hil.md §7 has the full budget's figure).
+const TUNE_BUDGET: &str = "30";
+/// What the profile found with [`TUNE_BUDGET`] must reach on the rig, through the MuJoCo
+/// plant: the issue's target.
+const TUNED_RIG_ITSE: f64 = 1e-5;
+/// The same search on the MuJoCo plant and on plant-sim (issue 13: within 5 %).
+const TUNE_AGREEMENT: f64 = 0.05;
 
 /// The interpreter of `target/mujoco-venv`, with the MuJoCo plant's pinned requirements.
 fn python() -> &'static Path {
@@ -303,5 +313,117 @@ fn the_mujoco_plant_refuses_what_it_does_not_simulate() {
     assert!(
         log.contains("plant.disturbance.kind = 'sine'") && log.contains("simulates no"),
         "{log}"
+    );
+}
+
+/// The ITSE(10 s) of the `# rig …` row of a profile's header.
+fn header_itse(profile: &str, scenario: &str) -> f64 {
+    profile
+        .lines()
+        .find_map(|l| l.strip_prefix(&format!("# {scenario} ")))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {scenario} row in the header:\n{profile}"))
+}
+
+/// Issue 13, "tune on the plant you have": `afsmc tune` on the MuJoCo plant (a `command`
+/// plant: every candidate a lockstep run over the wire, on its own instance) for the
+/// `rig` masses. The profile it writes loads back and, run on the MuJoCo plant, holds the
+/// rig: no fall, ITSE(10 s) ≤ 1e-5, no saturation after 0.5 s, no power above 50 Hz to
+/// speak of. The same search on plant-sim finds the same ITSE within 5 %, and no run
+/// leaves anything behind.
+#[test]
+fn afsmc_tune_on_the_mujoco_plant_tunes_the_rig_and_the_profile_holds() {
+    let _one = serial();
+    python();
+    let dir = scratch("mujoco-tune");
+    let run_10s = "[run]\nduration-s = 10.0\n";
+    let mujoco = format!(
+        "plant.kind = \"command\"\nplant.command = [{:?}, {:?}]\n{run_10s}",
+        python().display().to_string(),
+        hil("mujoco_plant.py")
+    );
+    let prefix = instance("mjtune");
+    let flags = [
+        "--scenarios",
+        "rig",
+        "--budget",
+        TUNE_BUDGET,
+        "--seed",
+        "1",
+        "--allow-failing",
+    ];
+    let mut on_mujoco = flags.to_vec();
+    on_mujoco.extend_from_slice(&["--instance", &prefix]);
+    let started = std::time::Instant::now();
+    let (profile, output) = tune(&dir, "mujoco", &mujoco, &on_mujoco, BOUND * 4);
+    let took = started.elapsed();
+    assert!(
+        output.contains("every run in lockstep over the wire on the plant command"),
+        "{output}"
+    );
+    assert_tune_left_nothing(&prefix, tune_runs(&output, 1));
+    let itse_mujoco = header_itse(&profile, "rig");
+    println!("afsmc tune --budget {TUNE_BUDGET} on the MuJoCo plant, rig: {took:.1?}, ITSE(10 s) {itse_mujoco:e}");
+
+    // The written profile, as a user runs it: on the MuJoCo plant, the rig's masses.
+    let inst = instance("mjtuned");
+    let out = dir.join("run");
+    let (cfg, out_text) = (
+        dir.join("mujoco.toml").display().to_string(),
+        out.display().to_string(),
+    );
+    let args = [
+        "run",
+        "--config",
+        &cfg,
+        "--scenario",
+        "rig",
+        "--mode",
+        "lockstep",
+        "--instance",
+        &inst,
+        "--out",
+        &out_text,
+    ];
+    let (status, text) = run_afsmc(&args, &inst, BOUND);
+    assert_nothing_left(&inst);
+    assert!(status.success(), "afsmc {args:?} failed: {status}\n{text}");
+    let r = report(&out);
+    assert_eq!(r["config"]["plant"]["kind"], "command");
+    assert_eq!(r["ended_by"], "completed", "{}", r["ended_by"]);
+    let itse = r["tracking"]["itse_10s"].as_f64().unwrap();
+    let power = r["tracking"]["u_power_share_above_50hz"].as_f64().unwrap();
+    let lines = telemetry_lines(&out);
+    let (t, bits) = (column(&lines, "t"), column(&lines, "flags"));
+    let saturated_late = t
+        .iter()
+        .zip(&bits)
+        .filter(|(t, f)| **t > 0.5 && (**f as u32) & afsmc_common::flags::SATURATED != 0)
+        .count();
+    println!(
+        "the tuned profile on the MuJoCo plant, rig, lockstep 10 s: ITSE(10 s) {itse:e}, \
+         power above 50 Hz {power:e}, saturated after 0.5 s {saturated_late}"
+    );
+    // The header's figures have 4 significant digits.
+    assert!(
+        relative(itse, itse_mujoco) <= 1e-3,
+        "the run is the tuner's best: {itse:e} vs {itse_mujoco:e}"
+    );
+    assert!(itse <= TUNED_RIG_ITSE, "ITSE(10 s) {itse:e}");
+    assert!(power < 1e-6, "power share above 50 Hz {power:e}");
+    assert_eq!(saturated_late, 0);
+
+    // The same search on plant-sim, the same masses (in process: what lockstep on
+    // plant-sim gives bit for bit, tests/tuned.rs).
+    let (sim_profile, _) = tune(&dir, "plant-sim", run_10s, &flags, BOUND);
+    let itse_sim = header_itse(&sim_profile, "rig");
+    println!(
+        "the same search on plant-sim: ITSE(10 s) {itse_sim:e} (relative {:.2e})",
+        relative(itse_sim, itse_mujoco)
+    );
+    assert!(
+        relative(itse_sim, itse_mujoco) <= TUNE_AGREEMENT,
+        "{itse_sim:e} vs {itse_mujoco:e}"
     );
 }

@@ -13,7 +13,8 @@ use std::time::Duration;
 
 use afsmc_common::flags;
 use integration_tests::{
-    assert_nothing_left, columns, instance, report, run_afsmc, scratch, telemetry_lines,
+    assert_nothing_left, assert_tune_left_nothing, columns, instance, report, run_afsmc, scratch,
+    telemetry_lines, tune, tune_runs,
 };
 
 const BOUND: Duration = Duration::from_secs(300);
@@ -172,4 +173,50 @@ fn tuned_profile_in_lockstep_equals_inprocess_bit_for_bit() {
             "{scenario}: metrics differ"
         );
     }
+}
+
+/// Issue 13: `afsmc tune --mode lockstep` evaluates every candidate over the wire on the
+/// configured plant (here plant-sim), each run on its own instance. Lockstep on plant-sim
+/// is the in-process computation, so the search finds the in-process profile, byte for
+/// byte; the same seed on the same plant gives the same profile again; and no run leaves
+/// anything behind.
+#[test]
+fn afsmc_tune_in_lockstep_on_plant_sim_finds_the_in_process_profile_and_leaves_nothing() {
+    let dir = scratch("tune-lockstep-sim");
+    // 3 s runs (the total variation is measured from 2 s on), two scenarios, 8 evaluations.
+    let base = "profile = \"liu\"\n[run]\nduration-s = 3.0\n";
+    let common = [
+        "--scenarios",
+        "nominal,heavy",
+        "--budget",
+        "8",
+        "--seed",
+        "3",
+        "--allow-failing",
+    ];
+    let prefix = instance("tunels");
+    let lockstep = |name: &str, prefix: &str| {
+        let mut flags = common.to_vec();
+        flags.extend_from_slice(&["--mode", "lockstep", "--instance", prefix]);
+        tune(&dir, name, base, &flags, BOUND)
+    };
+    let (first, output) = lockstep("first", &prefix);
+    assert!(
+        output.contains("every run in lockstep over the wire on plant-sim (plant.kind = \"sim\")"),
+        "{output}"
+    );
+    assert!(output.contains("tune:    1/8 run 0 (explore)"), "{output}");
+    let runs = tune_runs(&output, 2);
+    assert!(runs >= 2 * 5, "{runs} runs:\n{output}");
+    assert_tune_left_nothing(&prefix, runs);
+
+    let again = instance("tunels2");
+    let (second, _) = lockstep("second", &again);
+    assert_eq!(first, second, "the same seed on the same plant");
+    assert_tune_left_nothing(&again, runs);
+
+    let mut flags = common.to_vec();
+    flags.extend_from_slice(&["--mode", "inprocess"]);
+    let (inprocess, _) = tune(&dir, "inprocess", base, &flags, BOUND);
+    assert_eq!(first, inprocess, "lockstep on plant-sim against in process");
 }

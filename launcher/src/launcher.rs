@@ -84,6 +84,25 @@ pub struct LaunchOptions {
     /// Where the joined rows go as the run goes (telemetry.csv, recording.mcap, the
     /// metrics); none for a soak, which keeps only its histograms.
     pub sink: Option<RunSink>,
+    /// Keep every joined row in memory, in order ([`LaunchOutcome::rows`]): for a short
+    /// run whose rows are scored (`afsmc tune`), not for a long one.
+    pub keep_rows: bool,
+    /// Sees every joined row in order; the first `Some(why)` ends the run at that row
+    /// ([`LaunchOutcome::aborted`]), and no later row is kept.
+    pub envelope: Option<Envelope>,
+}
+
+/// A check of every joined row that may end the run early (`afsmc tune`'s safety
+/// envelope): `Some(why)` ends it.
+pub struct Envelope(pub Box<EnvelopeCheck>);
+
+/// The check of [`Envelope`]: `Some(why)` ends the run at this row.
+pub type EnvelopeCheck = dyn FnMut(&Row) -> Option<String> + Send;
+
+impl std::fmt::Debug for Envelope {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Envelope")
+    }
 }
 
 /// A plant row waits at most this many rows for its controller row before it is written
@@ -323,6 +342,11 @@ pub struct LaunchOutcome {
     pub stalled: bool,
     /// The run stopped because its files could not be written (a full disk).
     pub recording_failed: bool,
+    /// Every joined row up to the end (or to the envelope's abort), when
+    /// [`LaunchOptions::keep_rows`] asked for them.
+    pub rows: Vec<Row>,
+    /// Why [`LaunchOptions::envelope`] ended the run, if it did.
+    pub aborted: Option<String>,
 }
 
 impl std::fmt::Debug for LaunchOutcome {
@@ -338,6 +362,8 @@ impl std::fmt::Debug for LaunchOutcome {
             .field("failure", &self.failure)
             .field("recording_failed", &self.recording_failed)
             .field("stalled", &self.stalled)
+            .field("rows", &self.rows.len())
+            .field("aborted", &self.aborted)
             .finish_non_exhaustive()
     }
 }
@@ -852,8 +878,9 @@ pub fn run_two_process(
         ),
         None => None,
     };
+    let joins = writer.is_some() || options.keep_rows || options.envelope.is_some();
     let mut collected = Collected {
-        join: writer.as_ref().map(|_| Joiner::default()),
+        join: joins.then(Joiner::default),
         board: StatusBoard::default(),
         timing: LoopTiming::new(realtime, config.timing.period_ns),
         last: None,
@@ -941,7 +968,11 @@ pub fn run_two_process(
     let mut failure = None;
     let mut stalled_child = false;
     let mut safe_entries_seen = 0;
-    let mut rows_out = RowsOut::default();
+    let mut rows_out = RowsOut {
+        keep_rows: options.keep_rows,
+        envelope: options.envelope,
+        ..RowsOut::default()
+    };
     let mut recording_failed = false;
     loop {
         let behind = drain(&mut collected);
@@ -949,6 +980,10 @@ pub fn run_two_process(
         if writer.as_ref().is_some_and(SinkThread::failed) {
             // The disk is full (or the files cannot be written): stop the run cleanly.
             recording_failed = true;
+            break;
+        }
+        if let Some(why) = &rows_out.aborted {
+            tracing::info!("the run ends early: {why}");
             break;
         }
         let last_tick = collected.last.map(|(_, seq)| seq);
@@ -1133,6 +1168,8 @@ pub fn run_two_process(
     let RowsOut {
         faults: row_faults,
         fallen_at: fallen_in_rows,
+        rows,
+        aborted,
         ..
     } = rows_out;
     let mut fallen_at = fallen_in_rows;
@@ -1203,6 +1240,8 @@ pub fn run_two_process(
         failure,
         stalled,
         recording_failed,
+        rows,
+        aborted,
     })
 }
 
@@ -1248,6 +1287,12 @@ struct RowsOut {
     faults: Faults,
     fallen_at: Option<u64>,
     last_faults_sent: Option<Instant>,
+    /// Every row is kept in `rows` (up to an abort).
+    keep_rows: bool,
+    rows: Vec<Row>,
+    envelope: Option<Envelope>,
+    /// The envelope's first objection: no row after it is counted, kept or written.
+    aborted: Option<String>,
 }
 
 impl RowsOut {
@@ -1259,17 +1304,35 @@ impl RowsOut {
         writer: Option<&SinkThread>,
         launcher_faults: &Faults,
     ) {
-        let (Some(join), Some(writer)) = (collected.join.as_mut(), writer) else {
+        let Some(join) = collected.join.as_mut() else {
             return;
         };
-        if !collected.operator_unsent.is_empty() {
-            writer.send(SinkMessage::Operator(std::mem::take(
-                &mut collected.operator_unsent,
-            )));
+        if let Some(writer) = writer {
+            if !collected.operator_unsent.is_empty() {
+                writer.send(SinkMessage::Operator(std::mem::take(
+                    &mut collected.operator_unsent,
+                )));
+            }
         }
         join.release(config, all, &mut self.batch);
+        if self.aborted.is_some() {
+            self.batch.clear();
+        }
+        if let Some(Envelope(check)) = self.envelope.as_mut() {
+            if let Some(at) = self.batch.iter().position(|row| {
+                let why = check(row);
+                let stop = why.is_some();
+                self.aborted = self.aborted.take().or(why);
+                stop
+            }) {
+                self.batch.truncate(at + 1);
+            }
+        }
         if self.batch.is_empty() {
             return;
+        }
+        if self.keep_rows {
+            self.rows.extend_from_slice(&self.batch);
         }
         for row in &self.batch {
             self.faults.count_row(row);
@@ -1286,6 +1349,10 @@ impl RowsOut {
             }
             self.faults.plant_events(row.k, row.flags);
         }
+        let Some(writer) = writer else {
+            self.batch.clear();
+            return;
+        };
         // In batches of at most SINK_BATCH rows: the writer's channel holds a bounded
         // number of rows, however far a drain got behind.
         for chunk in self.batch.chunks(SINK_BATCH) {

@@ -1,9 +1,17 @@
 //! `afsmc tune`: a derivative-free search of the AFSMC's gains over the robustness
 //! scenarios, and the profile TOML and tables it writes.
 //!
+//! # Where the candidates run
+//! Every candidate runs once per scenario for the base configuration's duration (20 s by
+//! default), with projection and saturation on, as [`TuneOptions::evaluator`] says: in
+//! process on the configuration's model (`plant.kind = "sim"` only), or in lockstep over
+//! the wire on the configured plant, whatever its kind ([`Evaluator::Lockstep`]: the
+//! launcher's two-process run, each run on its own instance and in its own temporary
+//! folder). Both ways a run is watched by the same safety [`envelope`]: the first tick at
+//! which the pendulum has fallen, a value is not finite, or u has been at the actuator
+//! limit for [`ENVELOPE_SATURATED_S`] ends it, and it counts as diverged.
+//!
 //! # The cost
-//! Every candidate runs once per scenario, in process, for the
-//! base configuration's duration (20 s by default), with projection and saturation on.
 //! Per scenario s:
 //!
 //! ```text
@@ -22,7 +30,8 @@
 //!   step in u).
 //! - n_s: the number of ticks after 0.5 s at which u was saturated.
 //! - D_s = 1e8·(2 − the fraction of the run completed) if the run diverged: the
-//!   pendulum fell, u or a metric was not finite, or a state sample was rejected. (A run
+//!   pendulum fell, u or a metric was not finite, a state sample was rejected, the
+//!   envelope ended the run, or (over the wire) the run failed. (A run
 //!   that stays within the fallen-pendulum limit has ITSE/I0 below 1.5e7.) The other
 //!   terms are then dropped.
 //!
@@ -69,8 +78,9 @@ use argmin::solver::neldermead::NelderMead;
 use rand::{Rng as _, SeedableRng as _};
 use rand_chacha::ChaCha8Rng;
 
-use crate::inprocess::{run_inprocess, Outcome};
-use crate::record::tracking_metrics;
+use crate::inprocess::{run_inprocess_streaming, Outcome};
+use crate::launcher::{run_two_process, Envelope, LaunchOptions};
+use crate::record::{tracking_metrics, Faults, Row};
 
 /// I0 of the cost: the nominal ITSE(10 s) target, rad²·s².
 pub const ITSE_SCALE: f64 = 4.6e-6;
@@ -84,6 +94,9 @@ pub const POWER_SHARE_SCALE: f64 = 1e-7;
 pub const DIVERGENCE_PENALTY: f64 = 1e8;
 /// The first simplex's step unless told otherwise, in decades of every parameter.
 pub const DEFAULT_STEP_DECADES: f64 = 2.0;
+/// The safety envelope ends a run whose u has been at the actuator limit (SATURATED) on
+/// every tick for this long, after [`SATURATION_FREE_S`].
+pub const ENVELOPE_SATURATED_S: f64 = 1.0;
 /// Exploring runs at most.
 const MAX_STARTS: usize = 4;
 /// Restarts halve the step down to this.
@@ -275,6 +288,12 @@ pub enum TuneError {
     /// The profile could not be written as TOML.
     #[error("cannot write the profile as TOML: {0}")]
     Toml(String),
+    /// In-process evaluation asked for a plant that is not the configuration's model.
+    #[error("the candidates can run in process only on plant.kind = \"sim\" (the configuration's model); plant.kind = \"{kind}\" is tuned in lockstep over the wire (--mode lockstep)")]
+    InProcessNeedsSim { kind: String },
+    /// An external plant is started by its user, one run at a time.
+    #[error("plant.kind = \"external\": the candidates run one at a time (--threads 1), each on the next instance <prefix>-1, -2, …, where the plant must be started")]
+    ExternalInParallel,
     /// Stopped before the first candidate was evaluated: there is nothing to write.
     #[error("interrupted before the first evaluation finished: no profile to write")]
     InterruptedBeforeFirst,
@@ -344,6 +363,36 @@ pub struct TuneOptions {
     /// Raised (by SIGINT or SIGTERM): the search stops after the evaluation under way and
     /// returns the best so far, marked interrupted.
     pub stop: Arc<AtomicBool>,
+    /// Where every candidate runs: in this process or on the configured plant over the wire.
+    pub evaluator: Evaluator,
+}
+
+/// Where the candidates run.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum Evaluator {
+    /// In this process, on the configuration's model of the plant (`plant-sim`'s
+    /// equations, `[plant.model]`): what lockstep over the wire with `plant.kind = "sim"`
+    /// gives bit for bit, many times faster. Refused for any other plant kind.
+    #[default]
+    InProcess,
+    /// Each run in lockstep over the wire on the configured plant (`plant.kind` sim,
+    /// command or external), as `afsmc run --mode lockstep` runs it, on its own instance
+    /// `<instance>-<n>` (n = 1, 2, … in the order the runs start) and in its own
+    /// temporary folder, removed after the run.
+    Lockstep {
+        /// The prefix of the runs' instance names.
+        instance: String,
+    },
+}
+
+impl Evaluator {
+    /// "in process" or "lockstep over the wire".
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Evaluator::InProcess => "in process",
+            Evaluator::Lockstep { .. } => "lockstep over the wire",
+        }
+    }
 }
 
 /// One evaluation's progress report.
@@ -397,22 +446,77 @@ pub fn candidate(base: &Config, parameters: &[Parameter], values: &[f64]) -> Con
 
 /// Scores one finished run of `config` (the configuration it ran with, scenario applied).
 pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
-    let metrics = tracking_metrics(config, &outcome.rows);
-    let saturated_ticks_after_0_5s = outcome
-        .rows
+    score_rows(
+        config,
+        &outcome.rows,
+        &outcome.faults,
+        outcome.fallen_at,
+        None,
+    )
+}
+
+/// The safety envelope of a candidate's run (in process and over the wire alike): the
+/// first row at which the pendulum has fallen (|x1| beyond `limits.fallen-angle-rad`), a
+/// state or u is not finite, or u has been at the actuator limit on every tick for
+/// [`ENVELOPE_SATURATED_S`] after [`SATURATION_FREE_S`], ends the run, and says why.
+pub fn envelope(config: &Config) -> impl FnMut(&Row) -> Option<String> + Send + 'static {
+    let fallen_angle = config.limits.fallen_angle_rad;
+    let period_s = config.period_s();
+    let limit_ticks = (ENVELOPE_SATURATED_S / period_s).round().max(1.0) as u64;
+    let mut saturated_since: Option<(u64, f64)> = None;
+    move |row: &Row| {
+        let u = row.controller.map_or(0.0, |c| c.u);
+        if !(row.x1.is_finite() && row.x2.is_finite() && row.u_applied.is_finite() && u.is_finite())
+        {
+            return Some(format!(
+                "a value was not finite at t = {} s (x1 = {}, x2 = {}, u = {}, applied u = {})",
+                row.t, row.x1, row.x2, u, row.u_applied
+            ));
+        }
+        if row.flags & flags::FALLEN != 0 || row.x1.abs() > fallen_angle {
+            return Some(format!("fell at t = {} s", row.t));
+        }
+        if row.t > SATURATION_FREE_S && row.flags & flags::SATURATED != 0 {
+            let (k0, t0) = *saturated_since.get_or_insert((row.k, row.t));
+            if row.k + 1 - k0 >= limit_ticks {
+                return Some(format!(
+                    "u was at the actuator limit on every tick for {ENVELOPE_SATURATED_S} s (t = {t0} … {} s)",
+                    row.t
+                ));
+            }
+        } else {
+            saturated_since = None;
+        }
+        None
+    }
+}
+
+/// Scores a run's rows; `aborted` is the safety envelope's reason, if it ended the run.
+fn score_rows(
+    config: &Config,
+    rows: &[Row],
+    faults: &Faults,
+    fallen_at: Option<u64>,
+    aborted: Option<String>,
+) -> ScenarioScore {
+    let metrics = tracking_metrics(config, rows);
+    let saturated_ticks_after_0_5s = rows
         .iter()
         .filter(|r| r.t > SATURATION_FREE_S && r.flags & flags::SATURATED != 0)
         .count() as u64;
-    let itse_10s = match (metrics.itse_10s, outcome.fallen_at) {
+    let cut = aborted.is_some();
+    let itse_10s = match (metrics.itse_10s, fallen_at.is_some() || cut) {
         (Some(v), _) => v,
         // A run shorter than 10 s (a quick search): ITSE over all of it.
-        (None, None) => itse_whole_run(config, &outcome.rows),
-        (None, Some(_)) => f64::NAN,
+        (None, false) => itse_whole_run(config, rows),
+        (None, true) => f64::NAN,
     };
     let total_variation = metrics.u_total_variation_per_s.unwrap_or(f64::NAN);
     let ticks = afsmc_common::time::tick_count(config.run.duration_s, config.timing.period_ns);
-    let f = &outcome.faults;
-    let diverged = if let Some(k) = outcome.fallen_at {
+    let f = faults;
+    let diverged = if let Some(why) = aborted {
+        Some(why)
+    } else if let Some(k) = fallen_at {
         Some(format!(
             "fell at t = {} s",
             afsmc_common::time::tick_time_s(k, config.timing.period_ns)
@@ -440,7 +544,7 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
                 + saturated_ticks_after_0_5s as f64
         }
         Some(_) => {
-            let completed = outcome.rows.len().saturating_sub(1) as f64 / ticks.max(1) as f64;
+            let completed = rows.len().saturating_sub(1) as f64 / ticks.max(1) as f64;
             DIVERGENCE_PENALTY * (2.0 - completed.min(1.0))
         }
     };
@@ -459,7 +563,7 @@ pub fn score_run(config: &Config, outcome: &Outcome) -> ScenarioScore {
 }
 
 /// ∫ t·e² dt over every row, by the trapezoid rule (the ITSE, for a short run).
-fn itse_whole_run(config: &Config, rows: &[crate::record::Row]) -> f64 {
+fn itse_whole_run(config: &Config, rows: &[Row]) -> f64 {
     let h = config.period_s();
     rows.windows(2)
         .map(|w| 0.5 * h * (w[0].t * w[0].e * w[0].e + w[1].t * w[1].e * w[1].e))
@@ -468,16 +572,42 @@ fn itse_whole_run(config: &Config, rows: &[crate::record::Row]) -> f64 {
 
 /// Runs `config` in every scenario, in parallel, in process, and scores each run.
 pub fn evaluate(config: &Config, scenarios: &[Scenario]) -> Vec<ScenarioScore> {
-    evaluate_batch(std::slice::from_ref(config), scenarios, 0)
+    let runner = Runner::new(&Evaluator::InProcess, Arc::new(AtomicBool::new(false)));
+    evaluate_batch(&runner, std::slice::from_ref(config), scenarios, 0)
         .pop()
         .unwrap_or_default()
 }
 
-/// Runs every candidate of `configs` in every scenario, in process, on `threads` threads
-/// (0: one per run), and scores each run: one list of scores per candidate, in the order
-/// of `scenarios`. Each run is independent and deterministic, so the scores do not
-/// depend on the number of threads nor on which thread ran what.
+/// What runs one candidate in one scenario: the evaluator, the count of runs started
+/// over the wire (each its own instance) and the stop flag.
+#[derive(Debug)]
+pub struct Runner {
+    evaluator: Evaluator,
+    started: AtomicUsize,
+    stop: Arc<AtomicBool>,
+}
+
+impl Runner {
+    pub fn new(evaluator: &Evaluator, stop: Arc<AtomicBool>) -> Self {
+        Self {
+            evaluator: evaluator.clone(),
+            started: AtomicUsize::new(0),
+            stop,
+        }
+    }
+
+    /// Runs over the wire started so far.
+    pub fn runs_started(&self) -> usize {
+        self.started.load(Ordering::Relaxed)
+    }
+}
+
+/// Runs every candidate of `configs` in every scenario with `runner`, on `threads`
+/// threads (0: one per run), and scores each run: one list of scores per candidate, in
+/// the order of `scenarios`. Each run is independent and deterministic, so the scores
+/// do not depend on the number of threads nor on which thread ran what.
 pub fn evaluate_batch(
+    runner: &Runner,
     configs: &[Config],
     scenarios: &[Scenario],
     threads: usize,
@@ -496,7 +626,7 @@ pub fn evaluate_batch(
     if workers <= 1 {
         for (j, slot) in slots.iter().enumerate() {
             let (scenario, config) = job(j);
-            store(slot, evaluate_caught(config, scenario));
+            store(slot, evaluate_caught(runner, config, scenario));
         }
     } else {
         let next = AtomicUsize::new(0);
@@ -508,7 +638,7 @@ pub fn evaluate_batch(
                         break;
                     }
                     let (scenario, config) = job(j);
-                    store(&slots[j], evaluate_caught(config, scenario));
+                    store(&slots[j], evaluate_caught(runner, config, scenario));
                 });
             }
         });
@@ -523,9 +653,9 @@ pub fn evaluate_batch(
 }
 
 /// One run, a panic in it scored as a failed run (the search goes on).
-fn evaluate_caught(config: &Config, scenario: Scenario) -> ScenarioScore {
+fn evaluate_caught(runner: &Runner, config: &Config, scenario: Scenario) -> ScenarioScore {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        evaluate_one(config, scenario)
+        evaluate_one(runner, config, scenario)
     }))
     .unwrap_or_else(|_| failed(scenario, "the run panicked".into()))
 }
@@ -551,22 +681,108 @@ fn failed(scenario: Scenario, why: String) -> ScenarioScore {
     }
 }
 
-fn evaluate_one(base: &Config, scenario: Scenario) -> ScenarioScore {
+fn evaluate_one(runner: &Runner, base: &Config, scenario: Scenario) -> ScenarioScore {
     let mut config = base.clone();
     config.apply_scenario(scenario);
-    config.run.mode = Mode::Inprocess;
+    match &runner.evaluator {
+        Evaluator::InProcess => {
+            config.run.mode = Mode::Inprocess;
+            if let Err(e) = config.validate() {
+                return failed(scenario, format!("invalid: {e}"));
+            }
+            evaluate_inprocess(&config, scenario)
+        }
+        Evaluator::Lockstep { instance } => {
+            let n = runner.started.fetch_add(1, Ordering::Relaxed) + 1;
+            evaluate_lockstep(config, scenario, &format!("{instance}-{n}"), &runner.stop)
+        }
+    }
+}
+
+/// One run in process, inside the safety envelope.
+fn evaluate_inprocess(config: &Config, scenario: Scenario) -> ScenarioScore {
+    let mut check = envelope(config);
+    let mut aborted = None;
+    let mut rows = Vec::with_capacity(config.plant_tick().last_tick() as usize + 1);
+    let outcome = run_inprocess_streaming(config, &AtomicBool::new(false), |row| {
+        rows.push(*row);
+        aborted = check(row);
+        aborted.is_none()
+    });
+    match outcome {
+        Ok(outcome) => score_rows(config, &rows, &outcome.faults, outcome.fallen_at, aborted),
+        Err(e) => failed(scenario, e.to_string()),
+    }
+}
+
+/// One run in lockstep over the wire on the configured plant, on `instance`, in a
+/// temporary folder removed afterwards, inside the safety envelope.
+fn evaluate_lockstep(
+    mut config: Config,
+    scenario: Scenario,
+    instance: &str,
+    stop: &AtomicBool,
+) -> ScenarioScore {
+    config.run.mode = Mode::Lockstep;
+    // The recording starts at tick 0; no θ checkpoint, no restart: one run, scored whole.
+    config.timing.wait_for_telemetry_subscriber = true;
+    config.controller.checkpoint_file.clear();
+    config.controller.resume_from_checkpoint = false;
+    config.supervision.restart = false;
     if let Err(e) = config.validate() {
         return failed(scenario, format!("invalid: {e}"));
     }
-    match run_inprocess(&config, &AtomicBool::new(false)) {
-        Ok(outcome) => score_run(&config, &outcome),
-        Err(e) => failed(scenario, e.to_string()),
+    let dir = std::env::temp_dir().join(format!("afsmc-{instance}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        return failed(scenario, format!("cannot create {}: {e}", dir.display()));
+    }
+    let config_path = dir.join("config.toml");
+    let score = match std::fs::write(&config_path, config.to_toml()) {
+        Err(e) => failed(
+            scenario,
+            format!("cannot write {}: {e}", config_path.display()),
+        ),
+        Ok(()) => {
+            let options = LaunchOptions {
+                keep_rows: true,
+                envelope: Some(Envelope(Box::new(envelope(&config)))),
+                ..LaunchOptions::default()
+            };
+            match run_two_process(&config, &config_path, &dir, instance, None, options, stop) {
+                Err(e) => failed(scenario, format!("{e:#}")),
+                Ok(o) => {
+                    let lost = o.timing.lost_telemetry_rows;
+                    if o.interrupted && o.aborted.is_none() {
+                        failed(scenario, "interrupted by a signal".into())
+                    } else if let (Some(why), None, None) = (&o.failure, &o.aborted, o.fallen_at) {
+                        failed(scenario, plant_said(why, &dir))
+                    } else if lost > 0 {
+                        failed(scenario, format!("{lost} telemetry rows were lost"))
+                    } else {
+                        score_rows(&config, &o.rows, &o.faults, o.fallen_at, o.aborted)
+                    }
+                }
+            }
+        }
+    };
+    let _ = std::fs::remove_dir_all(&dir);
+    score
+}
+
+/// `why`, with the last line of the plant's log if it wrote one (the folder goes).
+fn plant_said(why: &str, dir: &std::path::Path) -> String {
+    let log = std::fs::read_to_string(dir.join("plant.log")).unwrap_or_default();
+    match log.lines().rev().find(|l| !l.trim().is_empty()) {
+        Some(line) => format!("{why}; plant.log ends: {}", line.trim()),
+        None => why.to_string(),
     }
 }
 
 /// The search's shared state: every evaluation, a cache by parameter bits, the progress sink.
 struct Search<'a> {
     options: &'a TuneOptions,
+    runner: Runner,
     evaluations: Vec<Evaluation>,
     cache: HashMap<Vec<u64>, f64>,
     best: usize,
@@ -621,7 +837,12 @@ impl Search<'_> {
             .iter()
             .map(|v| candidate(&self.options.base, &self.options.parameters, v))
             .collect();
-        let scores = evaluate_batch(&configs, &self.options.scenarios, self.options.threads);
+        let scores = evaluate_batch(
+            &self.runner,
+            &configs,
+            &self.options.scenarios,
+            self.options.threads,
+        );
         for (values, scores) in batch.into_iter().zip(scores) {
             self.record(values, scores);
         }
@@ -638,6 +859,7 @@ impl Search<'_> {
         }
         let config = candidate(&self.options.base, &self.options.parameters, &values);
         let scores = evaluate_batch(
+            &self.runner,
             std::slice::from_ref(&config),
             &self.options.scenarios,
             self.options.threads,
@@ -788,6 +1010,17 @@ pub fn tune(
             needed: n + 1,
         });
     }
+    match (&options.evaluator, options.base.plant.kind) {
+        (Evaluator::InProcess, kind) if kind != afsmc_config::PlantKind::Sim => {
+            return Err(TuneError::InProcessNeedsSim {
+                kind: kind.name().into(),
+            })
+        }
+        (Evaluator::Lockstep { .. }, afsmc_config::PlantKind::External) if options.threads != 1 => {
+            return Err(TuneError::ExternalInParallel)
+        }
+        _ => {}
+    }
     for &parameter in &options.parameters {
         if !parameter.get(&options.base).is_finite() {
             return Err(TuneError::NoGaussian { parameter });
@@ -814,6 +1047,7 @@ pub fn tune(
 
     let search = RefCell::new(Search {
         options,
+        runner: Runner::new(&options.evaluator, Arc::clone(&options.stop)),
         evaluations: Vec::with_capacity(options.budget),
         cache: HashMap::new(),
         best: 0,
@@ -1377,6 +1611,7 @@ pub fn pareto_table(result: &TuneResult, rows: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::inprocess::run_inprocess;
 
     #[test]
     fn values_are_kept_to_four_significant_digits() {
@@ -1422,6 +1657,81 @@ mod tests {
         c.controller.k1 = 7.0;
         let d = diff(&to_table(&c).unwrap(), &liu);
         assert_eq!(d.to_string().trim(), "[controller]\nk1 = 7.0");
+    }
+
+    fn row(k: u64, x1: f64, u: f64, bits: u32) -> Row {
+        Row {
+            epoch: 0,
+            k,
+            t: k as f64 * 1e-3,
+            x1,
+            x2: 0.0,
+            xd: 0.0,
+            e: -x1,
+            controller: None,
+            u_applied: u,
+            f: 0.0,
+            g: 0.0,
+            flags: bits,
+        }
+    }
+
+    #[test]
+    fn the_envelope_ends_a_run_at_a_fall_a_non_finite_value_or_a_second_at_the_limit() {
+        let config = Config::default();
+        let mut check = envelope(&config);
+        assert_eq!(check(&row(0, 0.05, 1.0, 0)), None);
+        let fallen = config.limits.fallen_angle_rad + 0.01;
+        assert!(check(&row(1, fallen, 1.0, 0))
+            .unwrap()
+            .starts_with("fell at t = 0.001 s"));
+        let mut check = envelope(&config);
+        assert!(check(&row(3, 0.0, f64::NAN, 0))
+            .unwrap()
+            .starts_with("a value was not finite at t = 0.003 s"));
+        // Saturated from t = 0 is free until 0.5 s; then 1 s on the limit without a break.
+        let mut check = envelope(&config);
+        let sat = flags::SATURATED;
+        for k in 0..1500 {
+            assert_eq!(check(&row(k, 0.0, 50.0, sat)), None, "tick {k}");
+        }
+        let why = check(&row(1500, 0.0, 50.0, sat)).unwrap();
+        assert!(
+            why.contains("at the actuator limit on every tick for 1 s"),
+            "{why}"
+        );
+        // A break restarts the count.
+        let mut check = envelope(&config);
+        for k in 501..1400 {
+            assert_eq!(check(&row(k, 0.0, 50.0, sat)), None);
+        }
+        assert_eq!(check(&row(1400, 0.0, 49.0, 0)), None);
+        for k in 1401..2400 {
+            assert_eq!(check(&row(k, 0.0, 50.0, sat)), None, "tick {k}");
+        }
+        assert!(check(&row(2400, 0.0, 50.0, sat)).is_some());
+    }
+
+    #[test]
+    fn in_process_evaluation_is_refused_for_a_plant_that_is_not_the_model() {
+        let mut base = Config::default();
+        base.plant.kind = afsmc_config::PlantKind::Command;
+        base.plant.command = vec!["my-rig".into()];
+        let options = TuneOptions {
+            base,
+            scenarios: vec![Scenario::Nominal],
+            parameters: Parameter::GAINS.to_vec(),
+            budget: 5,
+            seed: 1,
+            step_decades: DEFAULT_STEP_DECADES,
+            threads: 1,
+            stop: Arc::new(AtomicBool::new(false)),
+            evaluator: Evaluator::InProcess,
+        };
+        assert!(matches!(
+            tune(&options, &mut |_| {}),
+            Err(TuneError::InProcessNeedsSim { .. })
+        ));
     }
 
     #[test]

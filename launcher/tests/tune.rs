@@ -35,6 +35,7 @@ fn small_search(seed: u64) -> TuneOptions {
         step_decades: tune::DEFAULT_STEP_DECADES,
         threads: 0,
         stop: Arc::new(AtomicBool::new(false)),
+        evaluator: tune::Evaluator::InProcess,
     }
 }
 

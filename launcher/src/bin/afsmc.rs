@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use afsmc_common::wire::check_instance_name;
-use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, Scenario};
+use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, PlantKind, Scenario};
 use afsmc_launcher::inprocess::run_inprocess_streaming;
 use afsmc_launcher::record::{summary, Ending, Report, Timing};
 use afsmc_launcher::stream::RunSink;
@@ -220,8 +220,16 @@ struct RunArgs {
 #[derive(clap::Args, Debug)]
 #[command(
     long_about = "Searches the AFSMC's gains (k1, r1, r2, r3; optionally g-min and the \
-                  Gaussian widths) with Nelder–Mead in log space, every candidate run in \
-                  process in each scenario, in parallel, with projection and saturation on. \
+                  Gaussian widths) with Nelder–Mead in log space, every candidate run in each \
+                  scenario, in parallel, with projection and saturation on, on the configured \
+                  plant: in process on the configuration's model when plant.kind = \"sim\" \
+                  (the default there: lockstep over the wire gives the same runs bit for bit), \
+                  in lockstep over the wire otherwise (plant.kind = \"command\" or \
+                  \"external\", or --mode lockstep), each run on its own instance and in its \
+                  own temporary folder, removed afterwards. A safety envelope ends a run at the \
+                  first tick the pendulum has fallen, a value is not finite, or u has been at \
+                  the actuator limit on every tick for 1 s after 0.5 s: that run counts as \
+                  diverged and the search goes on. \
                   Cost J = Σ over the scenarios of ITSE(10 s)/4.6e-6 + (TV(u)/60)² + \
                   10·log10(1 + P/1e-7) (P: u's power share above 50 Hz, where there is no \
                   sensor noise nor a step disturbance) + the saturated ticks after 0.5 s; a run that diverged costs \
@@ -274,6 +282,22 @@ struct TuneArgs {
     /// saturation after 0.5 s, a raw ĝ below g-min); the file says which it fails.
     #[arg(long)]
     allow_failing: bool,
+    /// Where the candidates run: inprocess (on the configuration's model; only for
+    /// plant.kind = "sim") or lockstep (over the wire, on the configured plant, as
+    /// `afsmc run --mode lockstep`). Default: inprocess for plant.kind = "sim", lockstep
+    /// for "command" and "external".
+    #[arg(long, value_name = "MODE")]
+    mode: Option<TuneModeArg>,
+    /// Lockstep: the runs' instances are PREFIX-1, PREFIX-2, … in the order they start
+    /// (an external plant must be started on each in turn). Default: tune-<process id>.
+    #[arg(long, value_name = "PREFIX")]
+    instance: Option<String>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum TuneModeArg {
+    Inprocess,
+    Lockstep,
 }
 
 #[derive(clap::Args, Debug)]
@@ -802,6 +826,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 launcher::LaunchOptions {
                     load_threads: 0,
                     sink: Some(sink),
+                    ..launcher::LaunchOptions::default()
                 },
                 &stop,
             )?;
@@ -922,6 +947,7 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let options = launcher::LaunchOptions {
         load_threads: args.load,
         sink: None,
+        ..launcher::LaunchOptions::default()
     };
     let outcome = launcher::run_two_process(
         &config,
@@ -1018,6 +1044,46 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
             "--threads 0: give at least 1 thread (or leave it out: one per run)",
         ));
     }
+    let kind = base.plant.kind;
+    let mode = args.mode.unwrap_or(if kind == PlantKind::Sim {
+        TuneModeArg::Inprocess
+    } else {
+        TuneModeArg::Lockstep
+    });
+    let evaluator = match mode {
+        TuneModeArg::Inprocess => tune::Evaluator::InProcess,
+        TuneModeArg::Lockstep => {
+            let instance = args
+                .instance
+                .clone()
+                .unwrap_or_else(|| format!("tune-{}", std::process::id()));
+            // The runs' names add "-<n>": the prefix leaves room for 8 digits.
+            check_instance_name(&format!("{instance}-12345678")).map_err(|_| {
+                usage(format!(
+                    "--instance {instance:?}: a prefix of at most 39 letters, digits, '-' or '_'"
+                ))
+            })?;
+            tune::Evaluator::Lockstep { instance }
+        }
+    };
+    // Over the wire a run is two processes; one run per core (one at a time for an
+    // external plant, which its user starts on each instance in turn).
+    let threads = args.threads.unwrap_or(match (&evaluator, kind) {
+        (tune::Evaluator::InProcess, _) => 0,
+        (_, PlantKind::External) => 1,
+        _ => std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get),
+    });
+    if let tune::Evaluator::Lockstep { instance } = &evaluator {
+        let plant = match kind {
+            PlantKind::Sim => "plant-sim".to_string(),
+            PlantKind::Command => format!("the plant command {:?}", base.plant.command),
+            PlantKind::External => "an external plant".to_string(),
+        };
+        eprintln!(
+            "tune: every run in lockstep over the wire on {plant} (plant.kind = \"{}\"), {threads} at a time, on the instances {instance}-1, {instance}-2, …",
+            kind.name()
+        );
+    }
     let signals = Signals::install()?;
     let options = tune::TuneOptions {
         base,
@@ -1026,8 +1092,9 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
         budget: args.budget,
         seed: args.seed,
         step_decades: args.step,
-        threads: args.threads.unwrap_or(0),
+        threads,
         stop: Arc::clone(&signals.stop),
+        evaluator,
     };
     let started = std::time::Instant::now();
     let mut progress = |p: &tune::Progress| {
