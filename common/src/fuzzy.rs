@@ -344,10 +344,12 @@ impl GridAxis {
     ///
     /// Branch-free in the state: both chains (upwards and downwards from m) are computed
     /// over the whole axis, and each membership picked by its distance from m.
+    ///
+    /// `n` is the axis's number of terms (passed in, so that a caller that knows it as a
+    /// constant gets the loops unrolled).
     #[inline(always)]
-    fn chains(&self, m: usize, top: f64, e: f64, mu: &mut [f64; MAX_TERMS]) -> f64 {
+    fn chains(&self, n: usize, m: usize, top: f64, e: f64, mu: &mut [f64; MAX_TERMS]) -> f64 {
         const MID: usize = MAX_TERMS - 1;
-        let n = self.terms;
         // chains[MID + k] = μ_{m+k}, for k from −(n − 1) to n − 1.
         let mut chains = [0.0; 2 * MAX_TERMS - 1];
         chains[MID] = top;
@@ -546,56 +548,78 @@ impl FuzzyBasis {
         normalisation: Normalisation,
         out: &mut Basis,
     ) -> BasisEval {
+        out.as_mut_slice()[self.rules..].fill(0.0);
+        self.evaluate_used(x, normalisation, out)
+    }
+
+    /// [`FuzzyBasis::evaluate`] without zeroing the entries past the rule count: only
+    /// the first [`FuzzyBasis::rules`] entries of `out` are written (the rest keep what
+    /// they held, zero in a vector this basis filled before). The same values, bit for
+    /// bit; for the control law's own vectors, which nothing else writes.
+    #[inline]
+    pub fn evaluate_used(
+        &self,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+    ) -> BasisEval {
         match &self.grid {
-            Some(grid) => self.evaluate_grid(grid, x, normalisation, out),
-            None => self.evaluate_general(x, normalisation, out),
+            // The paper's shape, 5 × 5: the same code with the sizes known, unrolled.
+            Some(grid) if self.inputs == 2 && self.terms == [5, 5] => {
+                self.evaluate_grid(grid, x, normalisation, out, 2, [5, 5])
+            }
+            Some(grid) => self.evaluate_grid(grid, x, normalisation, out, self.inputs, self.terms),
+            None => self.general_used(x, normalisation, out),
         }
     }
 
     /// The fast path: memberships per input, their outer product, and one reciprocal of
-    /// the sum, which is the product of the per-input sums.
-    #[inline]
+    /// the sum, which is the product of the per-input sums. `inputs` and `terms` are the
+    /// basis's own, passed in so that a caller that knows them as constants gets the
+    /// loops unrolled. Writes only the used entries of `out`.
+    #[inline(always)]
     fn evaluate_grid(
         &self,
         grid: &GaussianGrid,
         x: &[f64; MAX_INPUTS],
         normalisation: Normalisation,
         out: &mut Basis,
+        inputs: usize,
+        terms: [usize; MAX_INPUTS],
     ) -> BasisEval {
         let mut mu = [[0.0; MAX_TERMS]; MAX_INPUTS];
         let [a0, a1] = &grid.axes;
         let (m0, z0) = a0.anchor(x[0]);
         // Both inputs' `exp` calls before any of their results is used: the processor
         // overlaps them.
-        let sum = if self.inputs == 2 {
+        let sum = if inputs == 2 {
             let (m1, z1) = a1.anchor(x[1]);
             let top0 = (-(z0 * z0)).exp();
             let top1 = (-(z1 * z1)).exp();
             let e0 = (a0.two_delta * z0).exp();
             let e1 = (a1.two_delta * z1).exp();
             let [mu0, mu1] = &mut mu;
-            a0.chains(m0, top0, e0, mu0) * a1.chains(m1, top1, e1, mu1)
+            a0.chains(terms[0], m0, top0, e0, mu0) * a1.chains(terms[1], m1, top1, e1, mu1)
         } else {
             let top0 = (-(z0 * z0)).exp();
             let e0 = (a0.two_delta * z0).exp();
-            a0.chains(m0, top0, e0, &mut mu[0])
+            a0.chains(terms[0], m0, top0, e0, &mut mu[0])
         };
         let underflow = !(sum >= SUM_UNDERFLOW);
         let scale = match normalisation {
             Normalisation::Offset(offset) => 1.0 / (sum + offset),
             Normalisation::Exact if !underflow => 1.0 / sum,
             // The log domain, as the general path does it (the plain sum is 0/0 here).
-            Normalisation::Exact => return self.evaluate_general(x, normalisation, out),
+            Normalisation::Exact => return self.general_used(x, normalisation, out),
         };
         let out = out.as_mut_slice();
-        out[self.rules..].fill(0.0);
-        if self.inputs == 1 {
-            for (o, m) in out.iter_mut().zip(&mu[0][..self.terms[0]]) {
+        if inputs == 1 {
+            for (o, m) in out.iter_mut().zip(&mu[0][..terms[0]]) {
                 *o = m * scale;
             }
         } else {
-            let inner = self.terms[1];
-            for i in 0..self.terms[0] {
+            let inner = terms[1];
+            for i in 0..terms[0] {
                 let a = mu[0][i] * scale;
                 let row = &mut out[i * inner..(i + 1) * inner];
                 for (o, b) in row.iter_mut().zip(&mu[1][..inner]) {
@@ -615,6 +639,18 @@ impl FuzzyBasis {
         normalisation: Normalisation,
         out: &mut Basis,
     ) -> BasisEval {
+        out.as_mut_slice()[self.rules..].fill(0.0);
+        self.general_used(x, normalisation, out)
+    }
+
+    /// [`FuzzyBasis::evaluate_general`] on the used entries only (the rest of `out` as it
+    /// was, but where no rule fires at all: then all of `out` is zero).
+    fn general_used(
+        &self,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+    ) -> BasisEval {
         let mut mu = [[0.0; MAX_TERMS]; MAX_INPUTS];
         for v in 0..self.inputs {
             for t in 0..self.terms[v] {
@@ -623,7 +659,6 @@ impl FuzzyBasis {
         }
         // Slice operations: nalgebra's generic iterators cost ~60 ns over 49 entries here.
         let out = out.as_mut_slice();
-        out[self.rules..].fill(0.0);
         let mut sum = 0.0;
         for r in 0..self.rules {
             let mut strength = 1.0;

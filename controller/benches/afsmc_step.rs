@@ -88,13 +88,22 @@ fn steps(c: &mut Criterion) {
         &paper_obs,
     );
 
-    let mut protected = liu.clone();
-    protected.controller.afsmc.projection = true;
-    protected.controller.afsmc.saturation = true;
+    // The liu profile has projection and saturation on (as every profile but `paper`):
+    // `liu_protected` is the profile as shipped, the same law as `afsmc_step/liu`, and
+    // `liu_unprotected` the same without them, which says what protection costs.
     bench_cycle(
         c,
         "afsmc_step/liu_protected",
-        Afsmc::new(&protected).expect("builds"),
+        Afsmc::new(&liu).expect("builds"),
+        &liu_obs,
+    );
+    let mut unprotected = liu.clone();
+    unprotected.controller.afsmc.projection = false;
+    unprotected.controller.afsmc.saturation = false;
+    bench_cycle(
+        c,
+        "afsmc_step/liu_unprotected",
+        Afsmc::new(&unprotected).expect("builds"),
         &liu_obs,
     );
 

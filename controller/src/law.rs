@@ -87,6 +87,72 @@ fn add_scaled(theta: &mut [f64; MAX_RULES], a: f64, v: &[f64; MAX_RULES], len: u
     }
 }
 
+/// ξ·ξ summed as [`dot`] sums it over the whole capacity (the entries past `len` are
+/// zero), bit for bit, from the used entries only: the blocks of eight that hold them, in
+/// the same lanes (the zero entries and the zero tail add nothing to a sum of squares).
+#[inline(always)]
+fn dot_self_over_capacity(a: &[f64; MAX_RULES], len: usize) -> f64 {
+    if len > MAX_RULES / 8 * 8 {
+        return dot(a, a, MAX_RULES);
+    }
+    let mut acc = [0.0f64; 8];
+    for (k, x) in a[..len].iter().enumerate() {
+        acc[k % 8] += x * x;
+    }
+    let mut sum = 0.0;
+    sum += acc[0] + acc[4];
+    sum += acc[1] + acc[5];
+    sum += acc[2] + acc[6];
+    sum += acc[3] + acc[7];
+    sum
+}
+
+/// x within ±max, as `f64::clamp` gives it (NaN stays NaN), without its check of the
+/// bounds' order.
+#[inline(always)]
+fn within(x: f64, max: f64) -> f64 {
+    if x < -max {
+        -max
+    } else if x > max {
+        max
+    } else {
+        x
+    }
+}
+
+/// θ += a·v over the first `len` entries, then (with `max`) each entry clipped to ±max:
+/// the same values, bit for bit, as [`add_scaled`] then a clip. Returns whether a clip
+/// acted. The update pass only notes whether an entry is beyond ±max; the clip's pass
+/// runs only then (rarely: the bounds are far), which halves the projection's cost.
+#[inline(always)]
+fn add_scaled_within(
+    theta: &mut [f64; MAX_RULES],
+    a: f64,
+    v: &[f64; MAX_RULES],
+    len: usize,
+    max: Option<f64>,
+) -> bool {
+    match max {
+        None => {
+            add_scaled(theta, a, v, len);
+            false
+        }
+        Some(max) => {
+            let mut beyond = false;
+            for (t, x) in theta[..len].iter_mut().zip(&v[..len]) {
+                *t += a * x;
+                beyond |= t.abs() > max;
+            }
+            if beyond {
+                for t in &mut theta[..len] {
+                    *t = within(*t, max);
+                }
+            }
+            beyond
+        }
+    }
+}
+
 fn initial_theta(rules: usize, value: f64) -> Basis {
     let mut v = Basis::zeros();
     v.rows_mut(0, rules).fill(value);
@@ -183,45 +249,41 @@ impl Afsmc {
         self.theta_h = theta_h;
     }
 
-    /// Clips the used entries to ±max (the rest stay 0); branchless, so it vectorises.
-    fn clip_theta(theta: &mut Basis, rules: usize, max: f64) -> bool {
-        let mut clipped = false;
-        for v in &mut theta.as_mut_slice()[..rules] {
-            clipped |= v.abs() > max;
-            *v = v.clamp(-max, max);
+    /// Clips the used entries to ±max (the rest stay 0): a test pass, and the clip's
+    /// pass only where an entry is beyond.
+    #[inline(always)]
+    fn clip_theta(theta: &mut [f64; MAX_RULES], rules: usize, max: f64) -> bool {
+        let beyond = theta[..rules]
+            .iter()
+            .fold(false, |b, v| b | (v.abs() > max));
+        if beyond {
+            for v in &mut theta[..rules] {
+                *v = within(*v, max);
+            }
         }
-        clipped
-    }
-}
-
-impl Controller for Afsmc {
-    fn note_sent(&mut self, u: f64) {
-        self.last_u = Some(u);
+        beyond
     }
 
-    fn reset(&mut self) {
-        self.theta_f = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
-        self.theta_g = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
-        self.theta_h = initial_theta(self.switching_basis.rules(), self.gains.theta_init);
-    }
-
-    /// Eq. (10) with θ_k, then θ_{k+1} = θ_k + T·θ' by eqs. (15)–(17) (forward Euler).
-    fn step(&mut self, obs: &Observation) -> ControlOutput {
+    /// The step for rule bases of `nx` and `ns` rules (the bases' own counts, passed in so
+    /// that the common shape gets loops of known length, unrolled).
+    #[inline(always)]
+    fn step_sized(&mut self, obs: &Observation, nx: usize, ns: usize) -> ControlOutput {
         let g = &self.gains;
         let sf = sliding_surface(&self.reference, self.k1, obs);
         let mut flag_bits = 0;
 
+        // The law's own ξ and φ: nothing else writes them, so their entries past the
+        // rule counts stay the zeros they were built with.
         let xi_eval =
             self.fuzzy_basis
-                .evaluate(&[obs.x1, obs.x2], self.normalisation, &mut self.xi);
+                .evaluate_used(&[obs.x1, obs.x2], self.normalisation, &mut self.xi);
         let phi_eval =
             self.switching_basis
-                .evaluate(&[sf.s, 0.0], self.normalisation, &mut self.phi);
+                .evaluate_used(&[sf.s, 0.0], self.normalisation, &mut self.phi);
         if xi_eval.underflow || phi_eval.underflow {
             flag_bits |= flags::BASIS_UNDERFLOW;
         }
         // Only the used entries: the 49-entry capacity costs ~35 ns per step otherwise.
-        let (nx, ns) = (self.fuzzy_basis.rules(), self.switching_basis.rules());
         let offset = if g.offset > 0.0 { g.offset } else { 0.0 };
         let xi = entries(&self.xi);
         let phi = entries(&self.phi);
@@ -245,30 +307,35 @@ impl Controller for Afsmc {
             self.last_u = Some(u);
         }
 
-        // Adaptive laws (15)–(17), one Euler step of the period, with the u published.
+        // Adaptive laws (15)–(17), one Euler step of the period, with the u published;
+        // with projection, each θ clipped to ±theta-max in the same pass.
         let t = self.period_s;
-        add_scaled(entries_mut(&mut self.theta_f), t * g.r1 * sf.s, xi, nx);
+        let max = g.projection.then_some(g.theta_max);
+        let mut clipped =
+            add_scaled_within(entries_mut(&mut self.theta_f), t * g.r1 * sf.s, xi, nx, max);
         let theta_g_step = t * g.r2 * sf.s * u;
-        if g.projection {
-            // A θg update that would lower ĝ below g-min at the current ξ is not applied.
-            // (ξ·ξ over the whole capacity, as before: the same sum, bit for bit.)
-            let delta_g_hat = theta_g_step * dot(xi, xi, MAX_RULES);
-            if delta_g_hat < 0.0 && g_hat + delta_g_hat < g.g_min {
-                flag_bits |= flags::PROJECTION;
-            } else {
-                add_scaled(entries_mut(&mut self.theta_g), theta_g_step, xi, nx);
-            }
+        // With projection, a θg update that would lower ĝ below g-min at the current ξ is
+        // not applied. (ξ·ξ as over the whole capacity, as before: the same sum, bit for
+        // bit.)
+        let refused = g.projection && {
+            let delta_g_hat = theta_g_step * dot_self_over_capacity(xi, nx);
+            delta_g_hat < 0.0 && g_hat + delta_g_hat < g.g_min
+        };
+        if refused {
+            flag_bits |= flags::PROJECTION;
+            clipped |= Self::clip_theta(entries_mut(&mut self.theta_g), nx, g.theta_max);
         } else {
-            add_scaled(entries_mut(&mut self.theta_g), theta_g_step, xi, nx);
+            clipped |= add_scaled_within(entries_mut(&mut self.theta_g), theta_g_step, xi, nx, max);
         }
-        add_scaled(entries_mut(&mut self.theta_h), t * g.r3 * sf.s, phi, ns);
-        if g.projection {
-            let mut clipped = Self::clip_theta(&mut self.theta_f, nx, g.theta_max);
-            clipped |= Self::clip_theta(&mut self.theta_g, nx, g.theta_max);
-            clipped |= Self::clip_theta(&mut self.theta_h, ns, g.theta_max);
-            if clipped {
-                flag_bits |= flags::PROJECTION;
-            }
+        clipped |= add_scaled_within(
+            entries_mut(&mut self.theta_h),
+            t * g.r3 * sf.s,
+            phi,
+            ns,
+            max,
+        );
+        if clipped {
+            flag_bits |= flags::PROJECTION;
         }
 
         ControlOutput {
@@ -280,6 +347,27 @@ impl Controller for Afsmc {
             g_hat,
             h_hat,
             flags: flag_bits,
+        }
+    }
+}
+
+impl Controller for Afsmc {
+    fn note_sent(&mut self, u: f64) {
+        self.last_u = Some(u);
+    }
+
+    fn reset(&mut self) {
+        self.theta_f = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
+        self.theta_g = initial_theta(self.fuzzy_basis.rules(), self.gains.theta_init);
+        self.theta_h = initial_theta(self.switching_basis.rules(), self.gains.theta_init);
+    }
+
+    /// Eq. (10) with θ_k, then θ_{k+1} = θ_k + T·θ' by eqs. (15)–(17) (forward Euler).
+    fn step(&mut self, obs: &Observation) -> ControlOutput {
+        match (self.fuzzy_basis.rules(), self.switching_basis.rules()) {
+            // The paper's ξ (5 × 5) and φ (3): loops of known length.
+            (25, 3) => self.step_sized(obs, 25, 3),
+            (nx, ns) => self.step_sized(obs, nx, ns),
         }
     }
 }
