@@ -19,7 +19,7 @@ use afsmc_common::wire::{
     ControlInput, ControllerStatus, ControllerTelemetry, PlantState, WIRE_VERSION,
 };
 use afsmc_config::{AfterSafeState, Config, Mode};
-use afsmc_model::{ControlTick, Controller};
+use afsmc_model::{ControlTick, Controller, Observation};
 
 use crate::checkpoint::{self, Checkpointer, Snapshot};
 use crate::law::{AnyController, BuildError, LiveParams};
@@ -39,6 +39,11 @@ pub enum DaemonError {
 }
 
 const STATUS_INTERVAL_NS: u64 = 1_000_000_000;
+
+/// In realtime, the law is warmed up (law::WarmUp) this long before the next state is
+/// due, one period after the last one came: long enough that a late timer still fires
+/// before the state, short enough that the caches are still warm when it comes.
+const WARM_UP_LEAD_NS: u64 = 100_000;
 
 fn snapshot(law: &AnyController, seq: u64) -> Option<Snapshot> {
     match law {
@@ -109,6 +114,9 @@ pub fn run(
     let mut safe = false;
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
     let mut next_status_ns = iox::monotonic_ns();
+    let mut warm_up = crate::law::WarmUp::new(tick.law());
+    // The last observation stepped and when the next state is due after it (realtime).
+    let mut warm_up_at: Option<(u64, Observation)> = None;
 
     tracing::info!(
         instance,
@@ -134,7 +142,23 @@ pub fn run(
         } else {
             Duration::from_nanos(live.watchdog_ns)
         };
-        let wake = port.wait_for_state(timeout);
+        let wake = match warm_up_at.take() {
+            // Wait until shortly before the next state is due, warm the law up, then wait
+            // out the rest of the watchdog.
+            Some((at, obs)) if !lockstep && at > now && at - now < live.watchdog_ns => {
+                let first = port.wait_for_state(Duration::from_nanos(at - now));
+                if first == iox::Wake::Timeout {
+                    warm_up.run(tick.law(), &obs);
+                    let spent = iox::monotonic_ns().saturating_sub(now);
+                    port.wait_for_state(Duration::from_nanos(
+                        live.watchdog_ns.saturating_sub(spent),
+                    ))
+                } else {
+                    first
+                }
+            }
+            _ => port.wait_for_state(timeout),
+        };
         let wake_ns = iox::monotonic_ns();
 
         let mut count = 0;
@@ -347,6 +371,10 @@ pub fn run(
         let before = iox::monotonic_ns();
         let answer = observation.map(|obs| tick.step(&obs));
         let compute_ns = iox::monotonic_ns() - before;
+        if let Some(obs) = observation {
+            let due = wake_ns + config.timing.period_ns;
+            warm_up_at = Some((due.saturating_sub(WARM_UP_LEAD_NS), obs));
+        }
         if let Some(out) = answer {
             if every(faults.delay_control_every, sample.seq) {
                 std::thread::sleep(Duration::from_micros(faults.delay_control_us));

@@ -517,6 +517,36 @@ impl LiveParams {
     }
 }
 
+/// A copy of the AFSMC stepped shortly before the next state is due (the daemon's
+/// warm-up): copying reads every byte of the law's state into the caches, and the copy's
+/// step brings in the code and trains the branch predictors, so that the real step finds
+/// them warm after the sleep between ticks. Built once; each warm-up copies without
+/// allocating. The law itself is not changed. Nothing to do for the SMC, whose step is
+/// a few dozen instructions on a handful of numbers.
+#[derive(Debug)]
+pub struct WarmUp {
+    scratch: Option<Box<Afsmc>>,
+}
+
+impl WarmUp {
+    pub fn new(law: &AnyController) -> Self {
+        Self {
+            scratch: match law {
+                AnyController::Afsmc(a) => Some(a.clone()),
+                AnyController::Smc(_) => None,
+            },
+        }
+    }
+
+    /// Copies `law` into the scratch law and steps the copy on `obs`.
+    pub fn run(&mut self, law: &AnyController, obs: &Observation) {
+        if let (Some(scratch), AnyController::Afsmc(a)) = (&mut self.scratch, law) {
+            scratch.as_mut().clone_from(a);
+            std::hint::black_box(scratch.step(std::hint::black_box(obs)));
+        }
+    }
+}
+
 impl Controller for AnyController {
     fn step(&mut self, obs: &Observation) -> ControlOutput {
         match self {
