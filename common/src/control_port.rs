@@ -66,8 +66,15 @@ impl ControlPort {
     }
 
     /// Waits for the plant's state event at most `timeout`, then drains the event.
-    pub fn wait_for_state(&self, timeout: Duration) -> Wake {
-        let wake = iox::wait_for_event(&self.state_listener, timeout);
+    /// With `spin` = (from, until) on CLOCK_MONOTONIC, it busy-polls in that interval
+    /// instead of blocking (realtime.controller-spin-us).
+    pub fn wait_for_state(&self, timeout: Duration, spin: Option<(u64, u64)>) -> Wake {
+        let wake = match spin {
+            Some((from, until)) => {
+                iox::wait_for_event_spinning(&self.state_listener, timeout, from, until)
+            }
+            None => iox::wait_for_event(&self.state_listener, timeout),
+        };
         iox::drain(&self.state_listener);
         wake
     }

@@ -749,6 +749,40 @@ pub fn wait_for_event(listener: &Listener<ipc::Service>, timeout: Duration) -> W
     }
 }
 
+/// [`wait_for_event`] with a bounded busy-wait: blocks until `spin_from_ns`
+/// (CLOCK_MONOTONIC), then polls the listener without blocking until `spin_until_ns`, then
+/// blocks again for what is left of `timeout` (counted from the call). The busy part keeps
+/// the thread running when the event is expected, so its arrival costs no wake-up from
+/// idle; it also keeps the CPU busy, so it belongs only on a CPU of its own.
+pub fn wait_for_event_spinning(
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+    spin_from_ns: u64,
+    spin_until_ns: u64,
+) -> Wake {
+    let start = monotonic_ns();
+    let end = start.saturating_add(timeout.as_nanos().min(u128::from(u64::MAX)) as u64);
+    let spin_from = spin_from_ns.clamp(start, end);
+    let spin_until = spin_until_ns.clamp(spin_from, end);
+    if spin_from > start {
+        match wait_for_event(listener, Duration::from_nanos(spin_from - start)) {
+            Wake::Timeout => {}
+            other => return other,
+        }
+    }
+    loop {
+        match wait_for_event(listener, Duration::ZERO) {
+            Wake::Timeout => {}
+            other => return other,
+        }
+        let now = monotonic_ns();
+        if now >= spin_until {
+            return wait_for_event(listener, Duration::from_nanos(end.saturating_sub(now)));
+        }
+        std::hint::spin_loop();
+    }
+}
+
 /// Drains every pending notification of `listener` without blocking.
 pub fn drain(listener: &Listener<ipc::Service>) {
     let _ = listener.try_wait(|_| {});

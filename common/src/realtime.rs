@@ -11,6 +11,11 @@ pub struct RealtimeConfig {
     /// Pin both processes to `cpu`.
     pub pin_cpu: bool,
     pub cpu: usize,
+    /// The controller's own CPU (when pinned): `None` puts it on `cpu` beside the plant.
+    pub controller_cpu: Option<usize>,
+    /// The controller busy-polls for the state this many µs before the state is expected
+    /// (one period after the last), and at most as long after; 0 is off.
+    pub controller_spin_us: u64,
     pub mlockall: bool,
 }
 
@@ -20,7 +25,20 @@ impl Default for RealtimeConfig {
             fifo_priority: 0,
             pin_cpu: true,
             cpu: 0,
+            controller_cpu: None,
+            controller_spin_us: 0,
             mlockall: false,
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// The settings of the controller's loop: those of the plant, on `controller_cpu`
+    /// when one is set.
+    pub fn for_controller(&self) -> RealtimeConfig {
+        RealtimeConfig {
+            cpu: self.controller_cpu.unwrap_or(self.cpu),
+            ..self.clone()
         }
     }
 }

@@ -314,8 +314,35 @@ pub struct SoakConfig {
     pub lateness_p99_budget_us: f64,
     /// Round trip p99 at most this (µs).
     pub round_trip_p99_budget_us: f64,
-    /// Deadline misses at most this many per million ticks.
+    /// Deadline misses at most this many per million ticks (the misses not attributed to
+    /// a platform stall: docs/report.md).
     pub misses_per_million_budget: f64,
+    /// The bare-IPC probe beside the loop: between the loop's ticks, at the same moment
+    /// as them, or not at all.
+    pub ipc_probe: IpcProbeMode,
+}
+
+/// When the bare-IPC probe of `afsmc soak` exchanges its samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IpcProbeMode {
+    /// Half a period after each of the plant's deadlines: the probe and the loop share
+    /// the CPUs but do not want them at the same moment.
+    Interleaved,
+    /// At the plant's deadlines: the probe and the loop compete for the CPU at every tick.
+    Concurrent,
+    /// No IPC probe (the plant's tick grid is still found, for the attribution of misses).
+    Off,
+}
+
+impl IpcProbeMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            IpcProbeMode::Interleaved => "interleaved",
+            IpcProbeMode::Concurrent => "concurrent",
+            IpcProbeMode::Off => "off",
+        }
+    }
 }
 
 impl Default for SoakConfig {
@@ -324,6 +351,7 @@ impl Default for SoakConfig {
             lateness_p99_budget_us: 200.0,
             round_trip_p99_budget_us: 100.0,
             misses_per_million_budget: 1000.0,
+            ipc_probe: IpcProbeMode::Interleaved,
         }
     }
 }

@@ -80,6 +80,38 @@ fn out_of_range_values_name_key_value_and_range() {
 }
 
 #[test]
+fn a_busy_waiting_controller_needs_a_cpu_of_its_own() {
+    let spin = |extra: &str| {
+        Config::layered(
+            None,
+            Some(&file(&format!(
+                "[realtime]\ncontroller-spin-us = 100\n{extra}"
+            ))),
+        )
+        .unwrap()
+        .validate()
+    };
+    // Beside the plant (the default pinning), or unpinned: refused, naming the key.
+    let m = spin("").unwrap_err().to_string();
+    assert!(m.contains("realtime.controller-spin-us"), "{m}");
+    let m = spin("controller-cpu = 0\n").unwrap_err().to_string();
+    assert!(m.contains("realtime.controller-spin-us"), "{m}");
+    let m = spin("pin-cpu = false\ncontroller-cpu = 1\n")
+        .unwrap_err()
+        .to_string();
+    assert!(m.contains("realtime.controller-spin-us"), "{m}");
+    let c = Config::layered(None, Some(&file("[realtime]\ncontroller-spin-us = 501\n"))).unwrap();
+    assert!(c
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("at most 500"));
+    let c = Config::layered(None, Some(&file("[soak]\nipc-probe = \"concurrent\"\n"))).unwrap();
+    assert_eq!(c.soak.ipc_probe, IpcProbeMode::Concurrent);
+    assert!(Config::layered(None, Some(&file("[soak]\nipc-probe = \"sometimes\"\n"))).is_err());
+}
+
+#[test]
 fn an_empty_rule_base_is_refused() {
     let e = Config::layered(None, Some(&file("[fuzzy.switching-basis]\nrules = []\n")))
         .unwrap()

@@ -392,6 +392,30 @@ impl Config {
             self.realtime.cpu.to_string(),
             &format!("a CPU of this machine: 0 to {}", cpus.saturating_sub(1)),
         );
+        let rt = &self.realtime;
+        if let Some(c) = rt.controller_cpu {
+            check(
+                !rt.pin_cpu || c < cpus,
+                "realtime.controller-cpu",
+                c.to_string(),
+                &format!("a CPU of this machine: 0 to {}", cpus.saturating_sub(1)),
+            );
+        }
+        check(
+            rt.controller_spin_us <= 500,
+            "realtime.controller-spin-us",
+            rt.controller_spin_us.to_string(),
+            "at most 500 µs (half the default period): the busy-wait is a bounded one",
+        );
+        let shares_the_plants_cpu = !rt.pin_cpu || rt.controller_cpu.is_none_or(|c| c == rt.cpu);
+        check(
+            rt.controller_spin_us == 0 || !shares_the_plants_cpu,
+            "realtime.controller-spin-us",
+            rt.controller_spin_us.to_string(),
+            "0 unless the controller has a CPU of its own (realtime.pin-cpu = true and \
+             realtime.controller-cpu other than realtime.cpu): a controller busy-waiting on \
+             the plant's CPU takes the CPU the plant needs to publish the state it waits for",
+        );
         let so = &self.soak;
         for (key, v) in [
             ("soak.lateness-p99-budget-us", so.lateness_p99_budget_us),

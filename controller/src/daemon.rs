@@ -109,6 +109,9 @@ pub fn run(
     let mut safe = false;
     let mut batch = [None::<(PlantState, u64)>; iox::SAMPLE_BUFFER];
     let mut next_status_ns = iox::monotonic_ns();
+    let spin_ns = config.realtime.controller_spin_us * 1000;
+    // The publication time of the last state taken (for the busy-wait's window).
+    let mut last_publish_ns: Option<u64> = None;
 
     tracing::info!(
         instance,
@@ -134,7 +137,16 @@ pub fn run(
         } else {
             Duration::from_nanos(live.watchdog_ns)
         };
-        let wake = port.wait_for_state(timeout);
+        // realtime.controller-spin-us: busy-poll around the moment the next state is
+        // expected (one period after the last one's publication), never in lockstep.
+        let spin = (spin_ns > 0 && !lockstep)
+            .then_some(last_publish_ns)
+            .flatten()
+            .map(|p| {
+                let expected = p + config.timing.period_ns;
+                (expected.saturating_sub(spin_ns), expected + spin_ns)
+            });
+        let wake = port.wait_for_state(timeout, spin);
         let wake_ns = iox::monotonic_ns();
 
         let mut count = 0;
@@ -186,6 +198,7 @@ pub fn run(
         let Some((sample, wake_ns)) = batch[count - 1] else {
             continue;
         };
+        last_publish_ns = Some(sample.publish_ns);
         // Queued samples passed over were received, not lost.
         let passed_over = batch[..count - 1]
             .iter()

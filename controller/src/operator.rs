@@ -165,7 +165,7 @@ pub fn start(
         .name("operator".into())
         .spawn(move || {
             // Off the loop's CPU and below its priority: the loop is what must keep time.
-            afsmc_common::realtime::apply_to_helper_thread(&config.realtime);
+            afsmc_common::realtime::apply_to_helper_thread(&config.realtime.for_controller());
             if let Err(e) = serve(&instance, config, &shared, &stop) {
                 tracing::error!(
                     "the operator's commands are not served: {:#}",

@@ -1,6 +1,7 @@
 //! `afsmc soak` with the real binaries: every tick is accounted for, the histograms hold
-//! as many values as there were ticks, and an injected stall shows up as misses from its
-//! tick on. Counts and orderings only: no wall-clock figure is asserted.
+//! as many values as there were ticks, an injected stall shows up as misses from its
+//! tick on, the bare-IPC probe's exchanges are all accounted for, and every miss is
+//! classed once (ours or a platform stall). Counts and orderings only: no wall-clock figure is asserted.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -89,6 +90,67 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         "{misses} misses, {skipped} skipped ticks"
     );
 
+    // The bare-IPC probe ran beside the loop, on the plant's grid, half a period off it;
+    // every exchange is answered in time or missed, and each answered one is timed.
+    assert_eq!(soak["soak_schema"], "afsmc-soak/2");
+    let ipc = &soak["ipc_probe"];
+    assert_eq!(ipc["mode"], "interleaved", "{ipc}");
+    assert!(ipc["failure"].is_null(), "{ipc}");
+    assert_eq!(ipc["grid_found"], true, "{ipc}");
+    let exchanges = u(&ipc["exchanges"]);
+    assert!(exchanges > 0, "{ipc}");
+    assert_eq!(u(&ipc["answered"]) + u(&ipc["missed"]), exchanges, "{ipc}");
+    assert_eq!(
+        u(&ipc["round_trip_us"]["count"]),
+        u(&ipc["answered"]),
+        "{ipc}"
+    );
+    // At most one exchange per tick the loop ran, plus the ticks of its shutdown (the
+    // probe stops when the launcher has seen both children end: bounded by 10 s here).
+    assert!(exchanges + u(&ipc["skipped"]) <= ticks + 10_000, "{ipc}");
+    assert!(
+        ipc["loop_over_ipc_probe"]["p99"].as_f64().is_some(),
+        "{ipc}"
+    );
+
+    // Every miss is classed once: ours or a platform stall.
+    let m = &soak["misses"];
+    let (ours, platform) = (u(&m["ours"]), u(&m["platform"]));
+    assert_eq!(u(&m["total"]), misses, "{m}");
+    assert_eq!(ours + platform, misses, "{m}");
+    assert_eq!(m["grid_found"], true, "{m}");
+    let largest = m["largest_ours"].as_array().unwrap();
+    let listed: u64 = largest.iter().map(|e| u(&e["ticks"])).sum();
+    assert!(listed <= ours, "{m}");
+    for e in largest {
+        let (first, last, n) = (u(&e["first_tick"]), u(&e["last_tick"]), u(&e["ticks"]));
+        assert_eq!(last - first + 1, n, "a run of consecutive ticks: {e}");
+        assert!(u(&e["skipped"]) <= n, "{e}");
+    }
+    // The injected stall is the plant's own, invisible to the timer probe: unless the
+    // machine stalled at the same moment, its skipped ticks are ours, the largest run.
+    if platform == 0 {
+        let e = &largest[0];
+        assert!(
+            u(&e["first_tick"]) <= STALL_TICK + 1
+                && u(&e["last_tick"]) >= STALL_TICK + STALL_MS - 1,
+            "the stall's misses are ours: {m}"
+        );
+    }
+    // The verdict's misses check counts ours only.
+    let check = soak["verdict"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["what"].as_str().unwrap().contains("deadline misses"))
+        .unwrap();
+    let per_million = check["measured"].as_f64().unwrap();
+    let expected = ours as f64 * 1e6 / ticks as f64;
+    assert!(
+        (per_million - expected).abs() <= 1e-6 * expected.max(1.0),
+        "{check}"
+    );
+
     // Exceedances nest, and each histogram's buckets add up to its count.
     for row in soak["exceedance"].as_array().unwrap() {
         let (n, a, b, c) = (
@@ -102,6 +164,8 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
     for (name, count) in [
         ("lateness_histogram_us", &t["tick_lateness_us"]["count"]),
         ("probe_histogram_us", &t["probe_lateness_us"]["count"]),
+        ("round_trip_histogram_us", &t["round_trip_us"]["count"]),
+        ("ipc_probe_histogram_us", &ipc["round_trip_us"]["count"]),
     ] {
         let total: u64 = soak[name]
             .as_array()

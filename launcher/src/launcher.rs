@@ -84,6 +84,8 @@ pub struct LaunchOptions {
     /// Where the joined rows go as the run goes (telemetry.csv, recording.mcap, the
     /// metrics); none for a soak, which keeps only its histograms.
     pub sink: Option<RunSink>,
+    /// Run the bare-IPC probe beside the loop (a soak, as `soak.ipc-probe` says).
+    pub ipc_probe: bool,
 }
 
 /// A plant row waits at most this many rows for its controller row before it is written
@@ -304,6 +306,8 @@ pub struct LaunchOutcome {
     pub loop_timing: LoopTiming,
     /// The timer probe's, in realtime.
     pub probe: Option<Probe>,
+    /// The bare-IPC probe's, when asked for ([`LaunchOptions::ipc_probe`]), in realtime.
+    pub ipc_probe: Option<crate::ipc_probe::IpcProbe>,
     pub faults: Faults,
     pub fallen_at: Option<u64>,
     /// Stopped before its end on request: by SIGINT/SIGTERM, or by the operator
@@ -911,12 +915,23 @@ pub fn run_two_process(
     // optional busy load of a soak.
     let probe_stop = std::sync::Arc::new(AtomicBool::new(false));
     let probe = realtime.then(|| {
-        let (stop, rt, period) = (
+        let (stop, rt, period, stall) = (
             std::sync::Arc::clone(&probe_stop),
             config.realtime.clone(),
             config.timing.period_ns,
+            config.timing.control_deadline_ns,
         );
-        std::thread::spawn(move || run_probe(&rt, period, &stop))
+        std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
+    });
+    // The bare-IPC probe (a soak's): it also finds the plant's tick grid, which the
+    // attribution of misses needs.
+    let ipc_probe = (realtime && options.ipc_probe).then(|| {
+        let (stop, config, instance) = (
+            std::sync::Arc::clone(&probe_stop),
+            config.clone(),
+            instance.to_string(),
+        );
+        std::thread::spawn(move || crate::ipc_probe::run(&config, &instance, &stop))
     });
     let load: Vec<_> = (0..options.load_threads)
         .map(|_| {
@@ -1116,6 +1131,7 @@ pub fn run_two_process(
 
     probe_stop.store(true, Ordering::Relaxed);
     let probe = probe.and_then(|t| t.join().ok());
+    let ipc_probe = ipc_probe.and_then(|t| t.join().ok());
     for t in load {
         let _ = t.join();
     }
@@ -1194,6 +1210,7 @@ pub fn run_two_process(
         timing,
         loop_timing,
         probe,
+        ipc_probe,
         faults,
         fallen_at,
         interrupted,

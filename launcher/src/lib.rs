@@ -6,6 +6,7 @@
 //! - [`record`]: per-tick rows, `telemetry.csv` and `report.json`;
 //! - [`metrics`]: the tracking and chattering metrics of docs/control-problem.md;
 //! - [`timing`]: HDR histograms of the loop's timing and the timer probe;
+//! - [`ipc_probe`]: the bare-IPC probe of a soak (the round trip with nothing of ours);
 //! - [`soak`]: `afsmc soak`'s report;
 //! - [`plots`], [`recording`], [`report_md`]: the PNG figures, `recording.mcap` and
 //!   `report.md`;
@@ -24,6 +25,7 @@
 
 pub mod compare;
 pub mod inprocess;
+pub mod ipc_probe;
 pub mod launcher;
 pub mod metrics;
 pub mod operate;

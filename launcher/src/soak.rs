@@ -9,9 +9,17 @@ use std::path::Path;
 use afsmc_config::Config;
 use serde::Serialize;
 
+use crate::ipc_probe::{Grid, IpcProbe};
 use crate::launcher::LaunchOutcome;
-use crate::record::{Report, Stats};
-use crate::timing::Hist;
+use crate::record::{Ratio, Report, Stats};
+use crate::timing::{Hist, Miss};
+
+/// The version of `soak.json`'s own sections (docs/report.md). Version 2: the bare-IPC
+/// probe, the attribution of misses, and the misses check judged on our misses only.
+pub const SOAK_SCHEMA: &str = "afsmc-soak/2";
+
+/// The largest of our misses listed in soak.md and soak.json.
+pub const LARGEST_LISTED: usize = 10;
 
 /// What the machine and the process set-up were.
 #[derive(Clone, Debug, Serialize)]
@@ -25,6 +33,8 @@ pub struct Environment {
     pub scheduling: String,
     pub priority: u8,
     pub affinity: String,
+    /// realtime.controller-spin-us (0: the controller blocks until the state comes).
+    pub controller_spin_us: u64,
     pub memory_locking: bool,
     pub load_threads: usize,
     /// Settings that could not be applied (from the children's logs).
@@ -84,11 +94,19 @@ impl Environment {
                 "SCHED_OTHER (normal)".into()
             },
             priority: rt.fifo_priority,
-            affinity: if rt.pin_cpu {
-                format!("both processes and the probe on CPU {}", rt.cpu)
-            } else {
-                "unpinned".into()
+            affinity: match (rt.pin_cpu, rt.controller_cpu) {
+                (true, Some(c)) if c != rt.cpu => format!(
+                    "the plant, the timer probe and the IPC probe's ping on CPU {}; the \
+                     controller and the IPC probe's echo on CPU {c}",
+                    rt.cpu
+                ),
+                (true, _) => format!(
+                    "both processes, the timer probe and the IPC probe's two threads on CPU {}",
+                    rt.cpu
+                ),
+                (false, _) => "unpinned".into(),
             },
+            controller_spin_us: rt.controller_spin_us,
             memory_locking: rt.mlockall,
             load_threads,
             refused,
@@ -125,9 +143,156 @@ pub struct Check {
     pub pass: bool,
 }
 
+/// The bare-IPC probe's section of soak.json.
+#[derive(Clone, Debug, Serialize)]
+pub struct IpcProbeReport {
+    /// `interleaved`, `concurrent` or `off` (soak.ipc-probe).
+    pub mode: &'static str,
+    /// Its exchanges' offset after the plant's deadlines (µs).
+    pub offset_us: f64,
+    /// Whether the plant's tick grid was found (else the probe ran at a phase of its own).
+    pub grid_found: bool,
+    pub exchanges: u64,
+    pub answered: u64,
+    pub missed: u64,
+    pub skipped: u64,
+    /// State published → answer received, of the exchanges answered in time (µs).
+    pub round_trip_us: Option<Stats>,
+    /// The loop's round trip over the probe's, at p50, p99 and p99.9.
+    pub loop_over_ipc_probe: Option<Ratio>,
+    /// Why the probe could not run, if it could not.
+    pub failure: Option<String>,
+}
+
+/// A run of consecutive ticks that missed their deadline, all of them ours.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MissEpisode {
+    pub first_tick: u64,
+    pub last_tick: u64,
+    pub ticks: u64,
+    /// Of those, skipped (their deadline passed before the plant ran them).
+    pub skipped: u64,
+    /// The latest the plant woke for one of them (µs).
+    pub max_lateness_us: f64,
+}
+
+/// The deadline misses, each classed as a platform stall or ours.
+#[derive(Clone, Debug, Serialize)]
+pub struct MissAttribution {
+    pub total: u64,
+    /// Not explained by a stall the timer probe saw: the misses the budget is judged on.
+    pub ours: u64,
+    /// The timer probe saw a stall beyond the control deadline in the miss's window.
+    pub platform: u64,
+    /// The stall threshold: timing.control-deadline-ns (µs).
+    pub stall_threshold_us: f64,
+    /// The window around tick k in which a stall makes its miss the platform's, in
+    /// periods of the tick's own period [k·T, (k+1)·T): this many before and after.
+    pub window_periods: u64,
+    /// Stalls the timer probe saw (beyond the threshold).
+    pub probe_stalls: u64,
+    /// Whether the plant's tick grid was found; without it every miss is counted ours.
+    pub grid_found: bool,
+    /// Misses beyond the [`crate::timing::MAX_MISSES`] kept: not classed, counted ours.
+    pub not_classed: u64,
+    /// The largest runs of our misses (longest first, then latest), at most
+    /// [`LARGEST_LISTED`].
+    pub largest_ours: Vec<MissEpisode>,
+}
+
+/// Which misses are platform stalls: a miss at tick k (of the grid's epoch) is one when a
+/// stall interval (start, end) of the timer probe overlaps
+/// [origin + (k − w)·T, origin + (k + 1 + w)·T), w = `window_periods`. `stalls` are in time
+/// order and do not overlap (the probe is one thread). Misses of another epoch (a restarted
+/// plant: another grid) are never the platform's.
+pub fn platform_stalls(
+    misses: &[Miss],
+    grid: Option<Grid>,
+    stalls: &[(u64, u64)],
+    period_ns: u64,
+    window_periods: u64,
+) -> Vec<bool> {
+    misses
+        .iter()
+        .map(|m| {
+            let Some(g) = grid.filter(|g| g.epoch == m.epoch) else {
+                return false;
+            };
+            let start =
+                (g.origin_ns + m.seq * period_ns).saturating_sub(window_periods * period_ns);
+            let end = g.origin_ns + (m.seq + 1 + window_periods) * period_ns;
+            // The stalls that begin before the window ends; the last of them ends last.
+            let before_end = stalls.partition_point(|&(s, _)| s < end);
+            before_end > 0 && stalls[before_end - 1].1 > start
+        })
+        .collect()
+}
+
+/// Our misses as runs of consecutive ticks, the largest first.
+pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
+    let mut episodes: Vec<MissEpisode> = Vec::new();
+    let mut last: Option<(u64, u64)> = None;
+    for m in ours {
+        let lateness_us = m.lateness_ns as f64 / 1e3;
+        match episodes.last_mut() {
+            Some(e) if last == Some((m.epoch, m.seq.wrapping_sub(1))) => {
+                e.last_tick = m.seq;
+                e.ticks += 1;
+                e.skipped += u64::from(m.skipped);
+                e.max_lateness_us = e.max_lateness_us.max(lateness_us);
+            }
+            _ => episodes.push(MissEpisode {
+                first_tick: m.seq,
+                last_tick: m.seq,
+                ticks: 1,
+                skipped: u64::from(m.skipped),
+                max_lateness_us: lateness_us,
+            }),
+        }
+        last = Some((m.epoch, m.seq));
+    }
+    episodes.sort_by(|a, b| {
+        b.ticks
+            .cmp(&a.ticks)
+            .then(b.max_lateness_us.total_cmp(&a.max_lateness_us))
+            .then(a.first_tick.cmp(&b.first_tick))
+    });
+    episodes.truncate(limit);
+    episodes
+}
+
+fn ratio(a: &Option<Stats>, b: &Option<Stats>) -> Option<Ratio> {
+    match (a, b) {
+        (Some(a), Some(b)) if b.p50 > 0.0 && b.p99 > 0.0 && b.p999 > 0.0 => Some(Ratio {
+            p50: a.p50 / b.p50,
+            p99: a.p99 / b.p99,
+            p999: a.p999 / b.p999,
+        }),
+        _ => None,
+    }
+}
+
+fn ipc_probe_report(p: &IpcProbe, loop_round_trip: &Option<Stats>) -> IpcProbeReport {
+    let round_trip_us = p.round_trip.stats(1e3);
+    IpcProbeReport {
+        mode: p.mode.name(),
+        offset_us: p.offset_ns as f64 / 1e3,
+        grid_found: p.grid.is_some(),
+        exchanges: p.exchanges,
+        answered: p.answered,
+        missed: p.missed,
+        skipped: p.skipped,
+        loop_over_ipc_probe: ratio(loop_round_trip, &round_trip_us),
+        round_trip_us,
+        failure: p.failure.clone(),
+    }
+}
+
 /// `soak.json`: the run report and the soak's own sections.
 #[derive(Clone, Debug, Serialize)]
 pub struct SoakReport {
+    /// [`SOAK_SCHEMA`]: the version of the sections below (`schema` is report.json's).
+    pub soak_schema: &'static str,
     #[serde(flatten)]
     pub report: Report,
     pub environment: Environment,
@@ -136,6 +301,12 @@ pub struct SoakReport {
     pub per_minute_max_probe_us: Vec<f64>,
     pub lateness_histogram_us: Vec<(f64, u64)>,
     pub probe_histogram_us: Vec<(f64, u64)>,
+    pub round_trip_histogram_us: Vec<(f64, u64)>,
+    pub ipc_probe_histogram_us: Vec<(f64, u64)>,
+    /// The bare-IPC probe beside the loop.
+    pub ipc_probe: Option<IpcProbeReport>,
+    /// The deadline misses, ours and the platform's.
+    pub misses: MissAttribution,
     pub verdict: Vec<Check>,
     /// The tick at which the pendulum fell (the soak ended early), if it did.
     pub fallen_at_tick: Option<u64>,
@@ -158,8 +329,44 @@ impl SoakReport {
         if let Some(p) = &outcome.probe {
             exceedance.push(exceedance_probe(&p.lateness, period));
         }
+        if let Some(p) = &outcome.ipc_probe {
+            exceedance.push(self::exceedance(
+                "IPC probe round trip",
+                &p.round_trip,
+                period,
+            ));
+        }
         let t = &report.timing;
         let ticks = lt.lateness.count().max(1) as f64 + t.overruns as f64;
+        let grid = outcome.ipc_probe.as_ref().and_then(|p| p.grid);
+        let stalls: &[(u64, u64)] = outcome.probe.as_ref().map_or(&[], |p| &p.stalls);
+        let window_periods = 1;
+        let classed = platform_stalls(&lt.misses, grid, stalls, period, window_periods);
+        let platform = classed.iter().filter(|&&p| p).count() as u64;
+        let ours_kept: Vec<Miss> = lt
+            .misses
+            .iter()
+            .zip(&classed)
+            .filter(|(_, &p)| !p)
+            .map(|(m, _)| *m)
+            .collect();
+        // Misses beyond those kept cannot be classed: they count as ours.
+        let ours = t.deadline_misses.saturating_sub(platform);
+        let misses = MissAttribution {
+            total: t.deadline_misses,
+            ours,
+            platform,
+            stall_threshold_us: config.timing.control_deadline_ns as f64 / 1e3,
+            window_periods,
+            probe_stalls: outcome
+                .probe
+                .as_ref()
+                .map_or(0, |p| p.stalls.len() as u64 + p.stalls_not_kept),
+            grid_found: grid.is_some(),
+            not_classed: t.deadline_misses.saturating_sub(lt.misses.len() as u64),
+            largest_ours: largest_episodes(&ours_kept, LARGEST_LISTED),
+        };
+        let ours_per_million = ours as f64 * 1e6 / ticks;
         let b = &config.soak;
         let p99 = |s: &Option<Stats>| s.as_ref().map(|s| s.p99);
         let verdict = vec![
@@ -176,10 +383,13 @@ impl SoakReport {
                 pass: p99(&t.round_trip_us).is_some_and(|v| v <= b.round_trip_p99_budget_us),
             },
             Check {
-                what: "deadline misses per million ticks".into(),
-                measured: Some(t.deadline_misses as f64 * 1e6 / ticks),
+                what: format!(
+                    "our deadline misses per million ticks ({ours} ours, {platform} platform \
+                     stalls aside)"
+                ),
+                measured: Some(ours_per_million),
                 budget: b.misses_per_million_budget,
-                pass: (t.deadline_misses as f64 * 1e6 / ticks) <= b.misses_per_million_budget,
+                pass: ours_per_million <= b.misses_per_million_budget,
             },
         ];
         let pass = verdict.iter().all(|c| c.pass)
@@ -199,6 +409,18 @@ impl SoakReport {
                 .as_ref()
                 .map(|p| p.lateness.buckets_us())
                 .unwrap_or_default(),
+            round_trip_histogram_us: lt.round_trip.buckets_us(),
+            ipc_probe_histogram_us: outcome
+                .ipc_probe
+                .as_ref()
+                .map(|p| p.round_trip.buckets_us())
+                .unwrap_or_default(),
+            ipc_probe: outcome
+                .ipc_probe
+                .as_ref()
+                .map(|p| ipc_probe_report(p, &t.round_trip_us)),
+            misses,
+            soak_schema: SOAK_SCHEMA,
             report,
             environment,
             exceedance,
@@ -257,6 +479,17 @@ impl SoakReport {
                 format!("{}, priority {}", e.scheduling, e.priority),
             ),
             ("affinity", e.affinity.clone()),
+            (
+                "controller busy-wait",
+                if e.controller_spin_us > 0 {
+                    format!(
+                        "{} µs each side of the expected state",
+                        e.controller_spin_us
+                    )
+                } else {
+                    "off (it blocks until the state's event)".into()
+                },
+            ),
             ("memory locking", e.memory_locking.to_string()),
             ("load threads", e.load_threads.to_string()),
         ] {
@@ -284,12 +517,47 @@ impl SoakReport {
                 );
             }
         }
+        if let Some(x) = self
+            .ipc_probe
+            .as_ref()
+            .and_then(|p| p.round_trip_us.as_ref())
+        {
+            let _ = writeln!(
+                s,
+                "| IPC probe round trip | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                x.count, x.min, x.mean, x.p50, x.p90, x.p99, x.p999, x.max
+            );
+        }
         if let Some(q) = &t.loop_over_probe {
             let _ = writeln!(
                 s,
                 "\nLoop lateness over probe lateness: p50 {:.2}, p99 {:.2}, p99.9 {:.2}.",
                 q.p50, q.p99, q.p999
             );
+        }
+        if let Some(p) = &self.ipc_probe {
+            let _ = write!(
+                s,
+                "\nIPC probe ({}, {:.0} µs after the plant's deadlines{}): {} exchanges, {} answered within the control deadline, {} missed, {} skipped.",
+                p.mode,
+                p.offset_us,
+                if p.grid_found { "" } else { "; the plant's grid was not found, so at a phase of its own" },
+                p.exchanges,
+                p.answered,
+                p.missed,
+                p.skipped
+            );
+            if let Some(q) = &p.loop_over_ipc_probe {
+                let _ = write!(
+                    s,
+                    " Loop round trip over IPC-probe round trip: p50 {:.2}, p99 {:.2}, p99.9 {:.2}.",
+                    q.p50, q.p99, q.p999
+                );
+            }
+            if let Some(f) = &p.failure {
+                let _ = write!(s, " The probe could not run: {f}.");
+            }
+            let _ = writeln!(s);
         }
         if let Some(r) = &t.recording {
             let _ = writeln!(
@@ -308,6 +576,37 @@ impl SoakReport {
             t.worst_miss_tick.map_or_else(|| "none".to_string(), |k| k.to_string()),
             t.overruns, t.lost_samples, t.duplicate_samples, t.out_of_order_samples, t.lost_telemetry_rows
         );
+        let m = &self.misses;
+        let _ = writeln!(
+            s,
+            "\n## Misses attributed\n\nOf {} deadline misses, {} are platform stalls and {} are ours. A miss at tick k is a platform stall when the timer probe, on the plant's CPU with its policy, woke more than {:.0} µs (the control deadline) late at a moment within tick k's period widened by {} period on each side; otherwise it is ours.{}{} The budget is judged on ours. The timer probe saw {} such stalls.",
+            m.total,
+            m.platform,
+            m.ours,
+            m.stall_threshold_us,
+            m.window_periods,
+            if m.grid_found { "" } else { " The plant's tick grid was not found, so every miss is counted ours." },
+            if m.not_classed > 0 { format!(" {} misses beyond those kept could not be classed and are counted ours.", m.not_classed) } else { String::new() },
+            m.probe_stalls
+        );
+        if !m.largest_ours.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nThe largest of our misses (runs of consecutive missed ticks):\n\n| ticks | missed ticks | of them skipped | latest plant wake-up (µs) |\n|---|---|---|---|"
+            );
+            for e in &m.largest_ours {
+                let span = if e.first_tick == e.last_tick {
+                    e.first_tick.to_string()
+                } else {
+                    format!("{}–{}", e.first_tick, e.last_tick)
+                };
+                let _ = writeln!(
+                    s,
+                    "| {span} | {} | {} | {:.1} |",
+                    e.ticks, e.skipped, e.max_lateness_us
+                );
+            }
+        }
         let _ = writeln!(s, "\n## Exceedances\n\n| quantity | count | > 50 µs | > 100 µs | > 1 period |\n|---|---|---|---|---|");
         for x in &self.exceedance {
             let _ = writeln!(
@@ -330,4 +629,75 @@ impl SoakReport {
 
 fn exceedance_probe(h: &Hist, period_ns: u64) -> Exceedance {
     exceedance("timer probe lateness", h, period_ns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const T: u64 = 1_000_000;
+
+    fn miss(seq: u64) -> Miss {
+        Miss {
+            epoch: 7,
+            seq,
+            lateness_ns: seq as i64,
+            skipped: false,
+        }
+    }
+
+    #[test]
+    fn a_miss_is_the_platforms_only_when_a_stall_overlaps_its_window() {
+        let grid = Some(Grid {
+            epoch: 7,
+            origin_ns: 10 * T,
+        });
+        // A stall of 3 periods over ticks 100–102, and a short one inside tick 200.
+        let stalls = [
+            (10 * T + 100 * T + T / 2, 10 * T + 103 * T),
+            (10 * T + 200 * T + 100, 10 * T + 200 * T + 900_000),
+        ];
+        let misses: Vec<Miss> = [98, 99, 101, 104, 105, 199, 201, 202, 300]
+            .into_iter()
+            .map(miss)
+            .collect();
+        let classed = platform_stalls(&misses, grid, &stalls, T, 1);
+        // Tick 98's window ends at tick 100's start; tick 104's begins at 103's.
+        assert_eq!(
+            classed,
+            vec![false, true, true, false, false, true, true, false, false]
+        );
+        // Another epoch (a restarted plant) or no grid: never the platform's.
+        let other = [Miss {
+            epoch: 8,
+            ..miss(101)
+        }];
+        assert_eq!(platform_stalls(&other, grid, &stalls, T, 1), vec![false]);
+        assert_eq!(
+            platform_stalls(&misses[..2], None, &stalls, T, 1),
+            vec![false, false]
+        );
+        // Ours + platform = every miss, whatever the window.
+        for w in 0..3 {
+            assert_eq!(
+                platform_stalls(&misses, grid, &stalls, T, w).len(),
+                misses.len()
+            );
+        }
+    }
+
+    #[test]
+    fn our_misses_are_listed_as_runs_of_ticks_longest_first() {
+        let mut ours: Vec<Miss> = [5, 6, 7, 20, 40, 41].into_iter().map(miss).collect();
+        ours[1].skipped = true;
+        let e = largest_episodes(&ours, 2);
+        assert_eq!(e.len(), 2);
+        assert_eq!(
+            (e[0].first_tick, e[0].last_tick, e[0].ticks, e[0].skipped),
+            (5, 7, 3, 1)
+        );
+        assert_eq!((e[1].first_tick, e[1].ticks), (40, 2));
+        let all = largest_episodes(&ours, 10);
+        assert_eq!(all.iter().map(|e| e.ticks).sum::<u64>(), ours.len() as u64);
+    }
 }

@@ -27,7 +27,7 @@ pub struct Hist {
 
 impl Hist {
     #[allow(clippy::expect_used)]
-    fn new(signed: bool) -> Self {
+    pub(crate) fn new(signed: bool) -> Self {
         // Constant bounds: `new_with_bounds` fails only for low < 1 or high < 2·low.
         let h =
             Histogram::new_with_bounds(1, MAX_NS, 3).expect("constant histogram bounds are valid");
@@ -137,6 +137,20 @@ pub struct LoopTiming {
     first_miss_ticks: Vec<u64>,
     worst_miss: Option<(i64, u64)>,
     overruns: u64,
+    /// Every deadline miss, in order, for its attribution (at most [`MAX_MISSES`]).
+    pub misses: Vec<Miss>,
+}
+
+/// One deadline miss of the loop, as the plant's telemetry row says it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Miss {
+    /// The plant's epoch (as the plant numbers it) and the tick.
+    pub epoch: u64,
+    pub seq: u64,
+    /// How late the plant woke for that tick (ns).
+    pub lateness_ns: i64,
+    /// The tick was skipped: its deadline passed before the plant could run it.
+    pub skipped: bool,
 }
 
 impl LoopTiming {
@@ -155,6 +169,7 @@ impl LoopTiming {
             first_miss_ticks: Vec::new(),
             worst_miss: None,
             overruns: 0,
+            misses: Vec::new(),
         }
     }
 
@@ -167,6 +182,14 @@ impl LoopTiming {
             }
             if self.worst_miss.is_none_or(|(l, _)| p.lateness_ns > l) {
                 self.worst_miss = Some((p.lateness_ns, p.seq));
+            }
+            if self.misses.len() < MAX_MISSES {
+                self.misses.push(Miss {
+                    epoch: p.epoch,
+                    seq: p.seq,
+                    lateness_ns: p.lateness_ns,
+                    skipped: p.flags & flags::SKIPPED_TICK != 0,
+                });
             }
         }
         if p.flags & flags::SKIPPED_TICK != 0 {
@@ -237,16 +260,33 @@ impl LoopTiming {
     }
 }
 
+/// The stalls the timer probe keeps at most (each 16 bytes: 1 MB); beyond, they are counted.
+pub const MAX_STALLS: usize = 65_536;
+
+/// The misses the loop keeps for their attribution at most (each 32 bytes: 32 MB).
+pub const MAX_MISSES: usize = 1 << 20;
+
 /// What the timer probe measured.
 #[derive(Clone, Debug)]
 pub struct Probe {
     pub lateness: Hist,
     pub per_minute: PerMinute,
+    /// Every wake-up later than the stall threshold, as the interval the thread could not
+    /// run: (its deadline, the moment it woke), CLOCK_MONOTONIC ns, in time order.
+    pub stalls: Vec<(u64, u64)>,
+    /// Stalls beyond [`MAX_STALLS`], not kept.
+    pub stalls_not_kept: u64,
 }
 
 /// The timer probe: wakes at absolute deadlines k·T like the plant, on the loop's CPU and
-/// with its policy and priority, and records how late each wake-up is, until `stop`.
-pub fn run_probe(realtime: &RealtimeConfig, period_ns: u64, stop: &AtomicBool) -> Probe {
+/// with its policy and priority, and records how late each wake-up is, until `stop`. A
+/// wake-up later than `stall_ns` (the control deadline) is kept as a stall.
+pub fn run_probe(
+    realtime: &RealtimeConfig,
+    period_ns: u64,
+    stall_ns: u64,
+    stop: &AtomicBool,
+) -> Probe {
     // Applied to this thread only (Linux scheduling and affinity are per thread).
     let _ = afsmc_common::realtime::apply(&RealtimeConfig {
         mlockall: false,
@@ -255,6 +295,8 @@ pub fn run_probe(realtime: &RealtimeConfig, period_ns: u64, stop: &AtomicBool) -
     let mut probe = Probe {
         lateness: Hist::new(false),
         per_minute: PerMinute::default(),
+        stalls: Vec::with_capacity(MAX_STALLS),
+        stalls_not_kept: 0,
     };
     let start = iox::monotonic_ns() + period_ns;
     let mut k: u64 = 0;
@@ -263,6 +305,13 @@ pub fn run_probe(realtime: &RealtimeConfig, period_ns: u64, stop: &AtomicBool) -
         iox::sleep_until_ns(deadline);
         let late = iox::monotonic_ns().saturating_sub(deadline);
         probe.lateness.record(late as i64);
+        if late > stall_ns {
+            if probe.stalls.len() < MAX_STALLS {
+                probe.stalls.push((deadline, deadline + late));
+            } else {
+                probe.stalls_not_kept += 1;
+            }
+        }
         probe
             .per_minute
             .record((k * period_ns / 60_000_000_000) as usize, late as f64 / 1e3);

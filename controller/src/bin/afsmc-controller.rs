@@ -57,7 +57,7 @@ fn main() -> ExitCode {
             signal_hook::flag::register(signal, Arc::clone(&stop))
                 .context("cannot install the signal handler")?;
         }
-        for refusal in afsmc_common::realtime::apply(&config.realtime) {
+        for refusal in afsmc_common::realtime::apply(&config.realtime.for_controller()) {
             tracing::warn!("{refusal}");
         }
         let c = afsmc_controller::daemon::run(&args.instance, &config, &stop)?;

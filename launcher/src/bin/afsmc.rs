@@ -802,6 +802,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 launcher::LaunchOptions {
                     load_threads: 0,
                     sink: Some(sink),
+                    ipc_probe: false,
                 },
                 &stop,
             )?;
@@ -922,6 +923,7 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let options = launcher::LaunchOptions {
         load_threads: args.load,
         sink: None,
+        ipc_probe: true,
     };
     let outcome = launcher::run_two_process(
         &config,
