@@ -62,6 +62,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
     let ticks = u(&soak["ticks"]); // the ticks that ran, k = 0 ..= N
     assert_eq!(ticks, 3001);
     assert_eq!(u(&soak["configured_ticks"]), 3001);
+    assert_eq!(soak["ended_by"], "completed", "every tick ran");
     let misses = u(&t["deadline_misses"]);
     let skipped = u(&t["overruns"]);
     // Every tick is on time or missed; every tick the plant ran is in the lateness

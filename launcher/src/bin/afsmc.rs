@@ -941,11 +941,21 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
         outcome.faults.clone(),
         outcome.interrupted,
     );
-    if let Some(stop) = outcome.operator_stop {
-        report = report.ended(&Ending::OperatorStop {
+    // How the soak ended, as for `run`: an operator's stop, a fall, a stall or a child's
+    // death is said so (a signal is already, by `interrupted`).
+    let ending = match (&outcome.failure, outcome.fallen_at, outcome.operator_stop) {
+        (_, _, Some(stop)) => Some(Ending::OperatorStop {
             by_pid: stop.by_pid,
             tick: stop.tick,
-        });
+        }),
+        _ if outcome.interrupted => None,
+        (_, Some(k), None) => Some(Ending::Fallen(k)),
+        (Some(why), None, None) if outcome.stalled => Some(Ending::Stall(why.clone())),
+        (Some(why), None, None) => Some(Ending::ChildDeath(why.clone())),
+        (None, None, None) => None,
+    };
+    if let Some(ending) = ending {
+        report = report.ended(&ending);
     }
     // A soak keeps no rows: the ticks that ran are those timed and those skipped.
     report.ticks = outcome.loop_timing.lateness.count() + outcome.timing.overruns;
