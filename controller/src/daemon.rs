@@ -119,6 +119,9 @@ pub fn run(
     let mut warm_up = crate::law::WarmUp::new(tick.law());
     // The last observation stepped and when the next state is due after it (realtime).
     let mut warm_up_at: Option<(u64, Observation)> = None;
+    let spin_ns = config.realtime.controller_spin_us * 1000;
+    // The publication time of the last state taken (for the busy-wait's window).
+    let mut last_publish_ns: Option<u64> = None;
 
     tracing::info!(
         instance,
@@ -144,22 +147,32 @@ pub fn run(
         } else {
             Duration::from_nanos(live.watchdog_ns)
         };
+        // realtime.controller-spin-us: busy-poll around the moment the next state is
+        // expected (one period after the last one's publication), never in lockstep.
+        let spin = (spin_ns > 0 && !lockstep)
+            .then_some(last_publish_ns)
+            .flatten()
+            .map(|p| {
+                let expected = p + config.timing.period_ns;
+                (expected.saturating_sub(spin_ns), expected + spin_ns)
+            });
         let wake = match warm_up_at.take() {
             // Wait until shortly before the next state is due, warm the law up, then wait
-            // out the rest of the watchdog.
+            // out the rest of the watchdog (busy-polling in its window if so configured).
             Some((at, obs)) if !lockstep && at > now && at - now < live.watchdog_ns => {
-                let first = port.wait_for_state(Duration::from_nanos(at - now));
+                let first = port.wait_for_state(Duration::from_nanos(at - now), None);
                 if first == iox::Wake::Timeout {
                     warm_up.run(tick.law(), &obs);
                     let spent = iox::monotonic_ns().saturating_sub(now);
-                    port.wait_for_state(Duration::from_nanos(
-                        live.watchdog_ns.saturating_sub(spent),
-                    ))
+                    port.wait_for_state(
+                        Duration::from_nanos(live.watchdog_ns.saturating_sub(spent)),
+                        spin,
+                    )
                 } else {
                     first
                 }
             }
-            _ => port.wait_for_state(timeout),
+            _ => port.wait_for_state(timeout, spin),
         };
         let wake_ns = iox::monotonic_ns();
 
@@ -215,6 +228,7 @@ pub fn run(
         let Some((sample, wake_ns)) = batch[count - 1] else {
             continue;
         };
+        last_publish_ns = Some(sample.publish_ns);
         // Queued samples passed over were received, not lost.
         let passed_over = batch[..count - 1]
             .iter()

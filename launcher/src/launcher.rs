@@ -90,6 +90,8 @@ pub struct LaunchOptions {
     /// Sees every joined row in order; the first `Some(why)` ends the run at that row
     /// ([`LaunchOutcome::aborted`]), and no later row is kept.
     pub envelope: Option<Envelope>,
+    /// Run the bare-IPC probe beside the loop (a soak, as `soak.ipc-probe` says).
+    pub ipc_probe: bool,
 }
 
 /// A check of every joined row that may end the run early (`afsmc tune`'s safety
@@ -323,6 +325,8 @@ pub struct LaunchOutcome {
     pub loop_timing: LoopTiming,
     /// The timer probe's, in realtime.
     pub probe: Option<Probe>,
+    /// The bare-IPC probe's, when asked for ([`LaunchOptions::ipc_probe`]), in realtime.
+    pub ipc_probe: Option<crate::ipc_probe::IpcProbe>,
     pub faults: Faults,
     pub fallen_at: Option<u64>,
     /// Stopped before its end on request: by SIGINT/SIGTERM, or by the operator
@@ -938,12 +942,23 @@ pub fn run_two_process(
     // optional busy load of a soak.
     let probe_stop = std::sync::Arc::new(AtomicBool::new(false));
     let probe = realtime.then(|| {
-        let (stop, rt, period) = (
+        let (stop, rt, period, stall) = (
             std::sync::Arc::clone(&probe_stop),
             config.realtime.clone(),
             config.timing.period_ns,
+            config.timing.control_deadline_ns,
         );
-        std::thread::spawn(move || run_probe(&rt, period, &stop))
+        std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
+    });
+    // The bare-IPC probe (a soak's): it also finds the plant's tick grid, which the
+    // attribution of misses needs.
+    let ipc_probe = (realtime && options.ipc_probe).then(|| {
+        let (stop, config, instance) = (
+            std::sync::Arc::clone(&probe_stop),
+            config.clone(),
+            instance.to_string(),
+        );
+        std::thread::spawn(move || crate::ipc_probe::run(&config, &instance, &stop))
     });
     let load: Vec<_> = (0..options.load_threads)
         .map(|_| {
@@ -1151,6 +1166,7 @@ pub fn run_two_process(
 
     probe_stop.store(true, Ordering::Relaxed);
     let probe = probe.and_then(|t| t.join().ok());
+    let ipc_probe = ipc_probe.and_then(|t| t.join().ok());
     for t in load {
         let _ = t.join();
     }
@@ -1231,6 +1247,7 @@ pub fn run_two_process(
         timing,
         loop_timing,
         probe,
+        ipc_probe,
         faults,
         fallen_at,
         interrupted,
