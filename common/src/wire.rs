@@ -3,15 +3,21 @@
 //!
 //! Every message is `#[repr(C)]`, has no padding, and carries a versioned type name: a
 //! peer built with another layout is refused by iceoryx2 when it opens the service
-//! (`IncompatibleTypes`), and the process says so, naming both versions.
+//! (`IncompatibleTypes`), and the process says so, naming both versions. The zerocopy
+//! derives prove at compile time that a message has no padding (`IntoBytes`) and that
+//! every bit pattern is one (`FromBytes`): the bridge casts them to and from wire bytes
+//! with no `unsafe`.
 
 use iceoryx2::prelude::*;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 /// The version of the wire layout; part of every type name.
 pub const WIRE_VERSION: u32 = 2;
 
 /// The plant's state at one tick. Published by the plant on `afsmc/<instance>/state`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/PlantState/v2")]
 pub struct PlantState {
@@ -35,7 +41,9 @@ pub struct PlantState {
 }
 
 /// The control answering one state. Published by the controller on `afsmc/<instance>/control`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/ControlInput/v2")]
 pub struct ControlInput {
@@ -55,7 +63,9 @@ pub struct ControlInput {
 }
 
 /// What the controller computed at one tick. On `afsmc/<instance>/telemetry/controller`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/ControllerTelemetry/v2")]
 pub struct ControllerTelemetry {
@@ -82,7 +92,9 @@ pub struct ControllerTelemetry {
 }
 
 /// What only the plant knows at one tick. On `afsmc/<instance>/telemetry/plant`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/PlantTelemetry/v2")]
 pub struct PlantTelemetry {
@@ -111,7 +123,18 @@ pub struct PlantTelemetry {
 
 /// The controller's counters, published at least once a second and at exit on
 /// `afsmc/<instance>/status/controller` (the newest sample is what counts).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    Immutable,
+    KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/ControllerStatus/v2")]
 pub struct ControllerStatus {
@@ -153,7 +176,18 @@ pub struct ControllerStatus {
 
 /// The plant's counters, published at least once a second and at exit on
 /// `afsmc/<instance>/status/plant`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    Immutable,
+    KnownLayout,
+)]
 #[repr(C)]
 #[type_name("afsmc/PlantStatus/v2")]
 pub struct PlantStatus {
@@ -251,6 +285,39 @@ mod tests {
         assert_eq!(std::mem::offset_of!(ControlInput, u), 32);
         assert_eq!(std::mem::offset_of!(ControllerTelemetry, compute_ns), 96);
         assert_eq!(std::mem::offset_of!(PlantTelemetry, lateness_ns), 88);
+    }
+
+    /// The bytes a message crosses a bridge as are its fields at docs/wire.md's offsets,
+    /// and they read back as the same message; bytes of another length are refused.
+    #[test]
+    fn messages_cast_to_their_wire_bytes_and_back() {
+        let state = PlantState {
+            epoch: 7,
+            seq: 42,
+            period_ns: 1_000_000,
+            publish_ns: 9,
+            t_s: 0.042,
+            x1_rad: -0.5,
+            x2_rad_s: 1.25,
+            flags: 3,
+            wire_version: WIRE_VERSION,
+        };
+        let bytes = state.as_bytes();
+        assert_eq!(bytes.len(), 64);
+        assert_eq!(bytes[8..16], 42u64.to_ne_bytes());
+        assert_eq!(bytes[40..48], (-0.5f64).to_ne_bytes());
+        assert_eq!(bytes[56..60], 3u32.to_ne_bytes());
+        assert_eq!(PlantState::read_from_bytes(bytes).ok(), Some(state));
+        assert!(PlantState::read_from_bytes(&bytes[..63]).is_err());
+        let status = PlantStatus {
+            pid: 1,
+            ticks: 5,
+            ..PlantStatus::default()
+        };
+        assert_eq!(
+            PlantStatus::read_from_bytes(status.as_bytes()).ok(),
+            Some(status)
+        );
     }
 
     #[test]
