@@ -1,6 +1,7 @@
 //! `recording.mcap`: the run as an MCAP file (opens in Foxglove and any MCAP reader).
 //!
-//! Three JSON channels with JSON-schema schemas, one message per tick on each:
+//! Three JSON channels with JSON-schema schemas (derived from the message types below,
+//! so they cannot drift from what is written), one message per tick on each:
 //! `/afsmc/state` (the plant's true state and the reference), `/afsmc/control` (the
 //! controller's u and the u the plant applied) and `/afsmc/telemetry` (s, the estimates,
 //! the true f and g, the flags). Log and publish times are on the wall clock: the run's
@@ -21,6 +22,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use afsmc_config::Config;
+use schemars::JsonSchema;
 use serde::Serialize;
 
 use afsmc_common::operator::OperatorEvent;
@@ -55,157 +57,122 @@ pub enum RecordingError {
     Json(#[from] serde_json::Error),
 }
 
-/// `/afsmc/state`.
-#[derive(Debug, Serialize)]
+/// `/afsmc/state`: the plant's true state and the reference at one tick.
+#[derive(Debug, Serialize, JsonSchema)]
+#[schemars(title = "afsmc.State")]
 struct StateMessage {
+    /// Plant epoch: 0, 1, … one per plant process.
     epoch: u64,
+    /// Tick index within the epoch.
     k: u64,
+    /// Tick time k·T (s).
     t: f64,
+    /// True angle (rad).
     x1: f64,
+    /// True angular rate (rad/s).
     x2: f64,
+    /// Reference angle (rad).
     xd: f64,
+    /// Tracking error xd − x1 (rad).
     e: f64,
 }
 
-/// `/afsmc/control`. `u` is null where the controller did not answer the tick.
-#[derive(Debug, Serialize)]
+/// `/afsmc/control`: the controller's u and the u the plant applied at one tick.
+#[derive(Debug, Serialize, JsonSchema)]
+#[schemars(title = "afsmc.Control")]
 struct ControlMessage {
+    /// Plant epoch: 0, 1, … one per plant process.
     epoch: u64,
+    /// Tick index within the epoch.
     k: u64,
+    /// Tick time k·T (s).
     t: f64,
+    /// The controller's output (N); null if it did not answer.
+    #[schemars(required)]
     u: Option<f64>,
+    /// The u the plant integrated over the tick (N).
     u_applied: f64,
+    /// The controller answered this tick.
     answered: bool,
 }
 
-/// `/afsmc/telemetry`. The controller's columns are null where it did not answer.
-#[derive(Debug, Serialize)]
+/// `/afsmc/telemetry`: the sliding variable, the estimates, the true f and g, the flags.
+/// The controller's fields are null where it did not answer.
+#[derive(Debug, Serialize, JsonSchema)]
+#[schemars(title = "afsmc.Telemetry")]
 struct TelemetryMessage {
+    /// Plant epoch: 0, 1, … one per plant process.
     epoch: u64,
+    /// Tick index within the epoch.
     k: u64,
+    /// Tick time k·T (s).
     t: f64,
+    /// Sliding variable s = ė + k1·e (rad/s).
+    #[schemars(required)]
     s: Option<f64>,
+    /// The estimate f̂ (rad/s²).
+    #[schemars(required)]
     f_hat: Option<f64>,
+    /// The estimate ĝ (rad/(s²·N)).
+    #[schemars(required)]
     g_hat: Option<f64>,
+    /// The switching term ĥ (rad/s²).
+    #[schemars(required)]
     h_hat: Option<f64>,
+    /// The plant's true f (rad/s²).
     f: f64,
+    /// The plant's true g (rad/(s²·N)).
     g: f64,
+    /// Status bits of docs/wire.md, plant and controller OR-ed.
     flags: u32,
 }
 
-fn number(description: &str) -> serde_json::Value {
-    serde_json::json!({"type": "number", "description": description})
-}
-
-fn nullable(description: &str) -> serde_json::Value {
-    serde_json::json!({"type": ["number", "null"], "description": description})
-}
-
-fn schema(title: &str, properties: serde_json::Value) -> serde_json::Value {
-    let required: Vec<String> = properties
-        .as_object()
-        .map(|o| o.keys().cloned().collect())
-        .unwrap_or_default();
-    serde_json::json!({
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    })
-}
-
-fn common_fields(mut extra: serde_json::Value) -> serde_json::Value {
-    let mut base = serde_json::json!({
-        "epoch": {"type": "integer", "description": "plant epoch: 0, 1, … one per plant process"},
-        "k": {"type": "integer", "description": "tick index within the epoch"},
-        "t": number("tick time k·T (s)"),
-    });
-    if let (Some(b), Some(e)) = (base.as_object_mut(), extra.as_object_mut()) {
-        b.append(e);
-    }
-    base
+/// The JSON schema (draft 2020-12) of one message type, derived from its fields.
+fn schema_of<T: JsonSchema>() -> serde_json::Value {
+    schemars::schema_for!(T).to_value()
 }
 
 /// The JSON schemas of the three channels, in [`TOPICS`] order: (schema name, schema).
 pub fn schemas() -> [(&'static str, serde_json::Value); 3] {
     [
-        (
-            "afsmc.State",
-            schema(
-                "afsmc.State",
-                common_fields(serde_json::json!({
-                    "x1": number("true angle (rad)"),
-                    "x2": number("true angular rate (rad/s)"),
-                    "xd": number("reference angle (rad)"),
-                    "e": number("tracking error xd − x1 (rad)"),
-                })),
-            ),
-        ),
-        (
-            "afsmc.Control",
-            schema(
-                "afsmc.Control",
-                common_fields(serde_json::json!({
-                    "u": nullable("the controller's output (N); null if it did not answer"),
-                    "u_applied": number("the u the plant integrated over the tick (N)"),
-                    "answered": {"type": "boolean", "description": "the controller answered this tick"},
-                })),
-            ),
-        ),
-        (
-            "afsmc.Telemetry",
-            schema(
-                "afsmc.Telemetry",
-                common_fields(serde_json::json!({
-                    "s": nullable("sliding variable s = ė + k1·e (rad/s)"),
-                    "f_hat": nullable("the estimate f̂ (rad/s²)"),
-                    "g_hat": nullable("the estimate ĝ (rad/(s²·N))"),
-                    "h_hat": nullable("the switching term ĥ (rad/s²)"),
-                    "f": number("the plant's true f (rad/s²)"),
-                    "g": number("the plant's true g (rad/(s²·N))"),
-                    "flags": {"type": "integer", "description": "status bits of docs/wire.md, plant and controller OR-ed"},
-                })),
-            ),
-        ),
+        ("afsmc.State", schema_of::<StateMessage>()),
+        ("afsmc.Control", schema_of::<ControlMessage>()),
+        ("afsmc.Telemetry", schema_of::<TelemetryMessage>()),
     ]
 }
 
 /// The schema of [`OPERATOR_TOPIC`]: (schema name, schema).
 pub fn operator_schema() -> (&'static str, serde_json::Value) {
-    let integer = |d: &str| serde_json::json!({"type": "integer", "description": d});
-    let text = |d: &str| serde_json::json!({"type": "string", "description": d});
-    (
-        "afsmc.OperatorEvent",
-        schema(
-            "afsmc.OperatorEvent",
-            common_fields(serde_json::json!({
-                "kind": text("set (a key changed), stop, estop or resume"),
-                "key": text("the key changed, or the command's name"),
-                "old": nullable("the key's value before (a set); null for a command"),
-                "new": nullable("the key's value from this tick on (a set); null for a command"),
-                "by": text("who: \"schedule\" ([[schedule]] of the configuration) or \"pid N (uid U)\""),
-                "by_pid": integer("the sender's process id; 0: the schedule"),
-                "by_uid": integer("the sender's Unix user id"),
-                "latency_ns": integer("the command sent → the tick boundary it took effect at (ns); 0 when scheduled"),
-            })),
-        ),
-    )
+    ("afsmc.OperatorEvent", schema_of::<OperatorMessage>())
 }
 
-/// `/operator/events`: k is the tick the change or command took effect at.
-#[derive(Debug, Serialize)]
+/// `/operator/events`: one change or command; k is the tick it took effect at.
+#[derive(Debug, Serialize, JsonSchema)]
+#[schemars(title = "afsmc.OperatorEvent")]
 struct OperatorMessage {
+    /// Plant epoch: 0, 1, … one per plant process.
     epoch: u64,
+    /// The tick the change or command took effect at.
     k: u64,
+    /// Tick time k·T (s).
     t: f64,
+    /// set (a key changed), stop, estop or resume.
     kind: &'static str,
+    /// The key changed, or the command's name.
     key: String,
+    /// The key's value before (a set); null for a command.
+    #[schemars(required)]
     old: Option<f64>,
+    /// The key's value from this tick on (a set); null for a command.
+    #[schemars(required)]
     new: Option<f64>,
+    /// Who: "schedule" ([[schedule]] of the configuration) or "pid N (uid U)".
     by: String,
+    /// The sender's process id; 0: the schedule.
     by_pid: u32,
+    /// The sender's Unix user id.
     by_uid: u32,
+    /// The command sent → the tick boundary it took effect at (ns); 0 when scheduled.
     latency_ns: u64,
 }
 
