@@ -219,31 +219,124 @@ fn y_range(series: &[Series], x_range: (f64, f64)) -> Option<(f64, f64)> {
     Some((lo - pad, hi + pad))
 }
 
-/// The corner where the legend hides the fewest points (upper right on a tie).
-fn legend_corner(series: &[Series], x: (f64, f64), y: (f64, f64)) -> SeriesLabelPosition {
-    let corners = [
-        (SeriesLabelPosition::UpperRight, true, true),
-        (SeriesLabelPosition::UpperLeft, false, true),
-        (SeriesLabelPosition::LowerRight, true, false),
-        (SeriesLabelPosition::LowerLeft, false, false),
-    ];
-    let (xs, ys) = (x.1 - x.0, y.1 - y.0);
-    let hidden = |right: bool, upper: bool| {
-        series
-            .iter()
-            .flat_map(|s| s.points.iter())
-            .filter(|(px, py)| {
-                let fx = (px - x.0) / xs;
-                let fy = (py - y.0) / ys;
-                (if right { fx > 0.7 } else { fx < 0.3 })
-                    && (if upper { fy > 0.75 } else { fy < 0.25 })
-            })
-            .count()
-    };
-    corners
-        .iter()
-        .min_by_key(|(_, right, upper)| hidden(*right, *upper))
-        .map_or(SeriesLabelPosition::UpperRight, |c| c.0.clone())
+/// One entry of a legend: a short stroke in the series' style and its label.
+#[derive(Clone, Debug, PartialEq)]
+struct LegendEntry {
+    label: String,
+    color: RGBColor,
+    width: u32,
+    dashed: bool,
+}
+
+impl LegendEntry {
+    fn of(s: &Series) -> Self {
+        Self {
+            label: s.label.clone(),
+            color: s.color,
+            width: s.width,
+            dashed: s.dashed,
+        }
+    }
+}
+
+/// Height of one legend line, px.
+const LEGEND_LINE: u32 = 26;
+/// The stroke drawn before each label and the gaps around it, px.
+const LEGEND_STROKE: i32 = 28;
+const LEGEND_GAP: i32 = 10;
+const LEGEND_SPACING: i32 = 32;
+
+/// Where each entry of a legend goes in a strip `width` px wide that starts at `left`:
+/// (line, x) per entry, left to right, wrapping to a new line when the next would not
+/// fit. `text_width` measures a label.
+fn legend_layout(
+    entries: &[LegendEntry],
+    left: i32,
+    width: i32,
+    text_width: impl Fn(&str) -> i32,
+) -> Vec<(u32, i32)> {
+    let mut out = Vec::with_capacity(entries.len());
+    let (mut line, mut x) = (0u32, left);
+    for e in entries {
+        let w = LEGEND_STROKE + LEGEND_GAP + text_width(&e.label);
+        if x > left && x + w > left + width {
+            line += 1;
+            x = left;
+        }
+        out.push((line, x));
+        x += w + LEGEND_SPACING;
+    }
+    out
+}
+
+/// How many lines the legend of `entries` takes in `area` from `left` on.
+fn legend_lines<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[LegendEntry],
+    left: i32,
+) -> u32 {
+    if entries.is_empty() {
+        return 0;
+    }
+    let width = area.dim_in_pixel().0 as i32 - left - 12;
+    let font = (FAMILY, 16).into_font();
+    legend_layout(entries, left, width, |t| {
+        area.estimate_text_size(t, &TextStyle::from(font.clone()))
+            .map_or(8 * t.len() as i32, |(w, _)| w as i32)
+    })
+    .last()
+    .map_or(0, |(line, _)| line + 1)
+}
+
+/// Draws the legend of `entries` in `area`, a strip of its own above the chart, so no
+/// label ever covers the data. `left` lines it up with the chart's plotting area.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[LegendEntry],
+    left: i32,
+    path: &Path,
+) -> Result<(), PlotError> {
+    let err = draw_error(path);
+    let width = area.dim_in_pixel().0 as i32 - left - 12;
+    let font = (FAMILY, 16).into_font();
+    let at = legend_layout(entries, left, width, |t| {
+        area.estimate_text_size(t, &TextStyle::from(font.clone()))
+            .map_or(8 * t.len() as i32, |(w, _)| w as i32)
+    });
+    for (e, (line, x)) in entries.iter().zip(at) {
+        let y = (line * LEGEND_LINE + LEGEND_LINE / 2) as i32;
+        let style = e.color.stroke_width(e.width.max(3));
+        let segments: &[(i32, i32)] = if e.dashed {
+            &[(0, 9), (15, LEGEND_STROKE - 4)]
+        } else {
+            &[(0, LEGEND_STROKE - 4)]
+        };
+        for &(a, b) in segments {
+            area.draw(&PathElement::new(vec![(x + a, y), (x + b, y)], style))
+                .map_err(|e| err(&e))?;
+        }
+        area.draw(&Text::new(
+            e.label.clone(),
+            (x + LEGEND_STROKE + LEGEND_GAP - 4, y - 9),
+            font.clone(),
+        ))
+        .map_err(|e| err(&e))?;
+    }
+    Ok(())
+}
+
+/// Splits `area` into a legend strip on top (lines enough for `entries`) and the rest.
+fn with_legend_strip<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    entries: &[LegendEntry],
+    left: i32,
+) -> (Option<DrawingArea<DB, Shift>>, DrawingArea<DB, Shift>) {
+    let lines = legend_lines(area, entries, left);
+    if lines == 0 {
+        return (None, area.clone());
+    }
+    let (strip, rest) = area.split_vertically(lines * LEGEND_LINE + 6);
+    (Some(strip), rest)
 }
 
 fn draw_panel(
@@ -258,8 +351,22 @@ fn draw_panel(
         y1 = y1.max(0.0);
     }
     let (x0, x1) = panel.x_range;
-    let mut chart = ChartBuilder::on(area)
-        .caption(&panel.caption, (FAMILY, 20))
+    // Only series with a point in view get an entry (a dashed one shows dashed).
+    let entries: Vec<LegendEntry> = panel
+        .series
+        .iter()
+        .filter(|s| !s.label.is_empty() && !s.segments(panel.x_range).is_empty())
+        .map(LegendEntry::of)
+        .collect();
+    let titled = area
+        .titled(&panel.caption, (FAMILY, 20))
+        .map_err(|e| err(&e))?;
+    // The legend above the plotting area, lined up with it: never over the data.
+    let (strip, chart_area) = with_legend_strip(&titled, &entries, 12 + 96);
+    if let Some(strip) = &strip {
+        draw_legend(strip, &entries, 12 + 96, path)?;
+    }
+    let mut chart = ChartBuilder::on(&chart_area)
         .margin(12)
         .x_label_area_size(48)
         .y_label_area_size(96)
@@ -279,45 +386,21 @@ fn draw_panel(
         .light_line_style(RGBColor(238, 238, 238).stroke_width(1))
         .draw()
         .map_err(|e| err(&e))?;
-    let mut labelled = false;
     for s in &panel.series {
         let style = s.color.stroke_width(s.width);
-        let mut first = true;
         for seg in s.segments(panel.x_range) {
-            let anno = if s.dashed {
+            if s.dashed {
                 chart
                     .draw_series(DashedLineSeries::new(seg, 8, 5, style))
-                    .map_err(|e| err(&e))?
+                    .map_err(|e| err(&e))?;
             } else {
                 chart
                     .draw_series(LineSeries::new(seg, style))
-                    .map_err(|e| err(&e))?
-            };
-            if first && !s.label.is_empty() {
-                first = false;
-                labelled = true;
-                let dashed = s.dashed;
-                anno.label(&s.label).legend(move |(x, y)| {
-                    // A dashed series shows dashed in the legend too.
-                    let wide = style.stroke_width(3);
-                    let (a, b) = if dashed { (9, 15) } else { (24, 24) };
-                    EmptyElement::at((x, y))
-                        + PathElement::new(vec![(0, 0), (a, 0)], wide)
-                        + PathElement::new(vec![(b, 0), (24, 0)], wide)
-                });
+                    .map_err(|e| err(&e))?;
             }
         }
     }
-    if labelled {
-        chart
-            .configure_series_labels()
-            .position(legend_corner(&panel.series, panel.x_range, (y0, y1)))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FAMILY, 16))
-            .draw()
-            .map_err(|e| err(&e))?;
-    } else {
+    if entries.is_empty() {
         let (w, h) = area.dim_in_pixel();
         area.draw(&Text::new(
             panel.empty_note.clone(),
@@ -671,6 +754,40 @@ fn log_tick_label(v: f64) -> String {
     }
 }
 
+/// The largest of a soak's per-minute maxima: its true largest lateness (each minute's
+/// maximum is of the raw values, not of histogram buckets). None when nothing was recorded.
+fn true_max(per_minute_max_us: &[f64]) -> Option<f64> {
+    per_minute_max_us
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .reduce(f64::max)
+}
+
+/// " (worst 47841 µs, in minute 2)": the largest of the per-minute maxima and its
+/// minute, for the per-minute figure's legend; empty when there is none.
+fn worst_of_minutes(maxima: &[f64]) -> String {
+    maxima
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(String::new(), |(minute, v)| {
+            format!(" (worst {v:.0} µs, in minute {})", minute + 1)
+        })
+}
+
+/// "control loop: 50001 ticks, worst 47841 µs": the histogram legend of one series, its
+/// worst the true largest lateness (`worst_us`), not the edge of the bucket it fell in.
+fn histogram_label(label: &str, bins: &[(f64, u64)], worst_us: Option<f64>) -> String {
+    let total: u64 = bins.iter().filter(|(x, _)| *x > 0.0).map(|(_, c)| c).sum();
+    let worst = match worst_us {
+        Some(w) => format!("worst {w:.0} µs"),
+        None => "worst not recorded".into(),
+    };
+    format!("{label}: {total} ticks, {worst}")
+}
+
 /// Writes `lateness-histogram.png` and `lateness-per-minute.png` into a soak's folder.
 pub fn write_soak_plots(out_dir: &Path, soak: &SoakSeries) -> Result<Vec<Figure>, PlotError> {
     let markers_x = vec![
@@ -691,6 +808,10 @@ pub fn write_soak_plots(out_dir: &Path, soak: &SoakSeries) -> Result<Vec<Figure>
         ),
         &soak.loop_histogram_us,
         &soak.probe_histogram_us,
+        (
+            true_max(&soak.loop_per_minute_max_us),
+            true_max(&soak.probe_per_minute_max_us),
+        ),
         &markers_x,
     )?;
     plot_per_minute_maxima(
@@ -722,12 +843,14 @@ pub fn write_soak_plots(out_dir: &Path, soak: &SoakSeries) -> Result<Vec<Figure>
 /// bucket on a log scale over lateness (the OSADL latency plot). Each entry is (bucket
 /// upper edge in µs, count), buckets [`SOAK_BUCKET_RATIO`] apart as `Hist::buckets_us`
 /// gives them, so the lateness axis is logarithmic too and every bucket is as wide.
-/// `markers` are vertical lines (the budget, the period).
+/// `markers` are vertical lines (the budget, the period). `worst_us` are the true largest
+/// lateness of the loop and of the probe (not a bucket's edge), for the legend.
 pub fn plot_lateness_histogram(
     path: &Path,
     title: &str,
     loop_us: &[(f64, u64)],
     probe_us: &[(f64, u64)],
+    worst_us: (Option<f64>, Option<f64>),
     markers: &[Marker],
 ) -> Result<(), PlotError> {
     ensure_font()?;
@@ -754,11 +877,41 @@ pub fn plot_lateness_histogram(
     let (x0, x1) = (lo / 1.5, hi_view * 1.5);
     let (y0, y1) = (0.5, max_count as f64 * 4.0);
 
+    let series = [
+        (
+            "control loop (plant wake-up)",
+            loop_us,
+            PALETTE[0],
+            worst_us.0,
+        ),
+        (
+            "timer probe (bare OS timer, same CPU, same run)",
+            probe_us,
+            PALETTE[1],
+            worst_us.1,
+        ),
+    ];
+    let entries: Vec<LegendEntry> = series
+        .iter()
+        .filter(|(_, bins, _, _)| bins.iter().any(|(x, c)| *c > 0 && *x > 0.0))
+        .map(|(label, bins, color, worst)| LegendEntry {
+            label: histogram_label(label, bins, *worst),
+            color: *color,
+            width: 2,
+            dashed: false,
+        })
+        .collect();
+
     let root = BitMapBackend::new(path, (1400, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let body = root
         .titled(title, (FAMILY, 24).into_font().style(FontStyle::Bold))
         .map_err(|e| err(&e))?;
+    // The legend in a strip of its own above the chart: never over the data.
+    let (strip, body) = with_legend_strip(&body, &entries, 16 + 110);
+    if let Some(strip) = &strip {
+        draw_legend(strip, &entries, 16 + 110, path)?;
+    }
     let mut chart = ChartBuilder::on(&body)
         .margin(16)
         .x_label_area_size(56)
@@ -787,8 +940,8 @@ pub fn plot_lateness_histogram(
                 grey.stroke_width(1),
             ))
             .map_err(|e| err(&e))?;
-        // The label just right of the line, a decade and a half below the top: under
-        // the legend, above where a tail usually runs.
+        // The label just right of the line, a decade and a half below the top, above
+        // where a tail usually runs.
         chart
             .draw_series(std::iter::once(Text::new(
                 m.label.clone(),
@@ -797,14 +950,7 @@ pub fn plot_lateness_histogram(
             )))
             .map_err(|e| err(&e))?;
     }
-    for (label, bins, color) in [
-        ("control loop (plant wake-up)", loop_us, PALETTE[0]),
-        (
-            "timer probe (bare OS timer, same CPU, same run)",
-            probe_us,
-            PALETTE[1],
-        ),
-    ] {
+    for (_, bins, color, _) in series {
         let mut sorted: Vec<(f64, u64)> = bins
             .iter()
             .copied()
@@ -814,8 +960,6 @@ pub fn plot_lateness_histogram(
             continue;
         }
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let total: u64 = sorted.iter().map(|(_, c)| c).sum();
-        let worst = sorted.last().map_or(0.0, |b| b.0);
         // A step outline; between buckets that are not neighbours it drops to the floor.
         let mut outline: Vec<(f64, f64)> = Vec::with_capacity(4 * sorted.len());
         let mut previous_upper: Option<f64> = None;
@@ -838,18 +982,8 @@ pub fn plot_lateness_histogram(
         let style = color.stroke_width(2);
         chart
             .draw_series(LineSeries::new(outline, style))
-            .map_err(|e| err(&e))?
-            .label(format!("{label}: {total} ticks, worst ≤ {worst:.0} µs"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+            .map_err(|e| err(&e))?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font((FAMILY, 16))
-        .draw()
-        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }
 
@@ -895,11 +1029,43 @@ pub fn plot_per_minute_maxima(
         .map(|p| p.0)
         .fold(1.0, f64::max);
 
+    // The legend gives each line's true largest lateness, and the minute it came in.
+    let worst = worst_of_minutes;
+    let series = [
+        (
+            format!("control loop, largest per minute{}", worst(loop_max_us)),
+            loop_steps,
+            PALETTE[0],
+            false,
+        ),
+        (
+            format!("timer probe, largest per minute{}", worst(probe_max_us)),
+            probe_steps,
+            PALETTE[1],
+            true,
+        ),
+    ];
+    let entries: Vec<LegendEntry> = series
+        .iter()
+        .filter(|(_, points, _, _)| !points.is_empty())
+        .map(|(label, _, color, dashed)| LegendEntry {
+            label: label.clone(),
+            color: *color,
+            width: 2,
+            dashed: *dashed,
+        })
+        .collect();
+
     let root = BitMapBackend::new(path, (1400, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let body = root
         .titled(title, (FAMILY, 24).into_font().style(FontStyle::Bold))
         .map_err(|e| err(&e))?;
+    // The legend in a strip of its own above the chart: never over the data.
+    let (strip, body) = with_legend_strip(&body, &entries, 16 + 110);
+    if let Some(strip) = &strip {
+        draw_legend(strip, &entries, 16 + 110, path)?;
+    }
     let mut chart = ChartBuilder::on(&body)
         .margin(16)
         .x_label_area_size(56)
@@ -936,45 +1102,22 @@ pub fn plot_per_minute_maxima(
             )))
             .map_err(|e| err(&e))?;
     }
-    for (label, points, color, dashed) in [
-        (
-            "control loop, largest per minute",
-            loop_steps,
-            PALETTE[0],
-            false,
-        ),
-        (
-            "timer probe, largest per minute",
-            probe_steps,
-            PALETTE[1],
-            true,
-        ),
-    ] {
+    for (_, points, color, dashed) in series {
         if points.is_empty() {
             continue;
         }
         let style = color.stroke_width(2);
         // A staircase: each minute's maximum held over the whole minute.
-        let anno = if dashed {
+        if dashed {
             chart
                 .draw_series(DashedLineSeries::new(points, 8, 5, style))
-                .map_err(|e| err(&e))?
+                .map_err(|e| err(&e))?;
         } else {
             chart
                 .draw_series(LineSeries::new(points, style))
-                .map_err(|e| err(&e))?
-        };
-        anno.label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+                .map_err(|e| err(&e))?;
+        }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font((FAMILY, 16))
-        .draw()
-        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))
 }
 
@@ -1013,5 +1156,71 @@ mod tests {
         );
         let segs = s.segments((0.0, 5.0));
         assert_eq!(segs, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
+    }
+
+    fn entry(label: &str) -> LegendEntry {
+        LegendEntry {
+            label: label.into(),
+            color: PALETTE[0],
+            width: 2,
+            dashed: false,
+        }
+    }
+
+    #[test]
+    fn a_legend_wraps_within_its_strip() {
+        // Every label 10 px per character: entries of 38 + 100 px and 32 px between.
+        let entries: Vec<_> = (0..5).map(|_| entry("0123456789")).collect();
+        let at = legend_layout(&entries, 100, 400, |t| 10 * t.len() as i32);
+        assert_eq!(at, vec![(0, 100), (0, 270), (1, 100), (1, 270), (2, 100)]);
+        for (line, x) in &at {
+            assert!(
+                *x + 138 <= 100 + 400,
+                "line {line}: entry at {x} runs past the strip"
+            );
+        }
+        // An entry wider than the strip gets a line of its own, not an empty one before.
+        let at = legend_layout(&[entry(&"x".repeat(80))], 100, 400, |t| 10 * t.len() as i32);
+        assert_eq!(at, vec![(0, 100)]);
+    }
+
+    #[test]
+    fn the_soak_legend_gives_the_true_maximum_not_a_bucket_edge() {
+        // The soak of the issue: maxima 47,841 µs (loop) and 48,071 µs (probe), which a
+        // 25 % bucket reports as ≤ 56,052 µs.
+        assert_eq!(true_max(&[120.0, 47_841.0, 300.0]), Some(47_841.0));
+        assert_eq!(true_max(&[48_071.0, 0.0]), Some(48_071.0));
+        assert_eq!(true_max(&[]), None);
+        let bins = [(10.0, 50_000), (56_052.0, 1)];
+        assert_eq!(
+            histogram_label("control loop", &bins, true_max(&[120.0, 47_841.0])),
+            "control loop: 50001 ticks, worst 47841 µs"
+        );
+        assert_eq!(
+            worst_of_minutes(&[48_071.0, 90.0]),
+            " (worst 48071 µs, in minute 1)"
+        );
+        let dir = std::env::temp_dir().join(format!("afsmc-soak-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let soak = SoakSeries {
+            label: "test".into(),
+            loop_histogram_us: vec![(10.0, 50_000), (56_052.0, 1)],
+            probe_histogram_us: vec![(8.0, 50_000), (56_052.0, 1)],
+            loop_per_minute_max_us: vec![120.0, 47_841.0],
+            probe_per_minute_max_us: vec![48_071.0, 90.0],
+            duration_s: 120.0,
+            period_us: 1000.0,
+            lateness_p99_budget_us: 200.0,
+        };
+        let figures = write_soak_plots(&dir, &soak).unwrap();
+        assert_eq!(figures.len(), 2);
+        for f in figures {
+            assert!(
+                dir.join(&f.file).metadata().unwrap().len() > 1000,
+                "{}",
+                f.file
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
