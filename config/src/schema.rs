@@ -293,6 +293,11 @@ pub struct SupervisionConfig {
     /// Realtime: a plant that records no tick for this long has stalled, and a controller
     /// that misses every deadline for this long has too; either ends the run, named (ms).
     pub stall_timeout_ms: u64,
+    /// When the run's files can no longer be written (a full disk), put the controller in
+    /// its safe state (as `afsmc estop`) before the run stops, so the plant's last
+    /// controls are the safe state's and not the law's, unrecorded. Off: the run stops
+    /// as it is. Two-process modes; an in-process run has no controller process.
+    pub safe_state_when_unrecorded: bool,
 }
 
 impl Default for SupervisionConfig {
@@ -302,6 +307,7 @@ impl Default for SupervisionConfig {
             restart_backoff_ms: 100,
             stall_timeout_ms: 2_000,
             max_restarts: 5,
+            safe_state_when_unrecorded: false,
         }
     }
 }

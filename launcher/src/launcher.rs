@@ -548,6 +548,43 @@ impl Supervised {
     }
 }
 
+/// The run can no longer be recorded and `supervision.safe-state-when-unrecorded` is set:
+/// puts the controller in its safe state, as `afsmc estop` does, and says so. Returns the
+/// tick from which it holds the safe state, when the controller answered.
+fn safe_state_unrecorded(instance: &str) -> Option<u64> {
+    match crate::operate::send(
+        instance,
+        operator::Command::Estop,
+        "",
+        None,
+        Duration::from_secs(5),
+    ) {
+        Ok(answer) if answer.outcome != operator::Outcome::Refused => {
+            tracing::error!(
+                "the run's files can no longer be written: the controller holds its safe state \
+                 (u = controller.safe-u) from tick {} on (supervision.safe-state-when-unrecorded)",
+                answer.tick
+            );
+            Some(answer.tick)
+        }
+        Ok(answer) => {
+            tracing::error!(
+                "the run's files can no longer be written, and the controller refused its safe \
+                 state: {}",
+                answer.text.trim_end()
+            );
+            None
+        }
+        Err(e) => {
+            tracing::error!(
+                "the run's files can no longer be written, and the controller could not be put \
+                 in its safe state: {e}"
+            );
+            None
+        }
+    }
+}
+
 /// A child never outlives the launcher: the kernel sends it SIGTERM when the launcher
 /// dies, even by SIGKILL (PR_SET_PDEATHSIG), so no orphan keeps driving an instance. The
 /// children are started from the launcher's main thread, whose end is the process's end.
@@ -947,8 +984,18 @@ pub fn run_two_process(
         let behind = drain(&mut collected);
         rows_out.release(&mut collected, config, false, writer.as_ref(), &faults);
         if writer.as_ref().is_some_and(SinkThread::failed) {
-            // The disk is full (or the files cannot be written): stop the run cleanly.
+            // The disk is full (or the files cannot be written): stop the run cleanly,
+            // the controller put in its safe state first if the configuration asks.
             recording_failed = true;
+            if config.supervision.safe_state_when_unrecorded {
+                let tick = safe_state_unrecorded(instance);
+                faults.event(
+                    tick.or(collected.last.map(|(_, seq)| seq)).unwrap_or(0),
+                    event_kind::SAFE_STATE,
+                    "the run's files could no longer be written: the controller was put in its \
+                     safe state (supervision.safe-state-when-unrecorded)",
+                );
+            }
             break;
         }
         let last_tick = collected.last.map(|(_, seq)| seq);
