@@ -234,6 +234,68 @@ fn a_full_disk_stops_the_run_clearly_and_leaves_valid_files() {
     drop(disk);
 }
 
+/// The same full disk in lockstep (two processes): with
+/// `supervision.safe-state-when-unrecorded = true` the controller is put in its safe state
+/// before the run stops, and says from which tick; off (the default) the run stops as it
+/// is. Either way: a clear message, exit 1, valid partial files.
+#[test]
+fn a_full_disk_puts_the_controller_in_its_safe_state_when_the_configuration_asks() {
+    let _serial = integration_tests::serial();
+    let dir = scratch("nothing-lost-full-disk-safe");
+    let disk = Tmpfs::mount(dir.join("disk"), "3m");
+    for (asked, name) in [(true, "asked"), (false, "default")] {
+        let text = if asked {
+            "[run]\nmode = \"lockstep\"\nduration-s = 60.0\n\n[supervision]\n\
+             safe-state-when-unrecorded = true\n"
+        } else {
+            "[run]\nmode = \"lockstep\"\nduration-s = 60.0\n"
+        };
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, text).unwrap();
+        let out = disk.0.join(name);
+        let inst = instance(&format!("fulldisk{name}"));
+        let (status, output) = integration_tests::run_afsmc(
+            &[
+                "run",
+                "--config",
+                &config.display().to_string(),
+                "--instance",
+                &inst,
+                "--out",
+                &out.display().to_string(),
+            ],
+            &inst,
+            Duration::from_secs(600),
+        );
+        assert_eq!(status.code(), Some(1), "{name}: {output}");
+        assert!(
+            output.contains("the run stopped because its files could not be written"),
+            "{name}: the message says the disk is full: {output}"
+        );
+        let safe = "the controller holds its safe state (u = controller.safe-u) from tick";
+        if asked {
+            assert!(output.contains(safe), "{name}: {output}");
+        } else {
+            assert!(!output.contains("safe state"), "{name}: {output}");
+        }
+        let rows = whole_rows(&out.join("telemetry.csv"));
+        assert!(
+            rows.len() < 60_001,
+            "{name}: the disk filled before the end"
+        );
+        let (messages, _) = mcap_messages(&out.join("recording.mcap"));
+        let ks = per_topic(&messages, "/afsmc/state");
+        assert!(
+            ks.iter().enumerate().all(|(i, k)| *k == i as u64),
+            "{name}: the recording reads back tick by tick up to where it ends"
+        );
+        integration_tests::assert_nothing_left(&inst);
+        // The next run gets the disk's space back.
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    drop(disk);
+}
+
 fn afsmc_in(cwd: &Path, args: &[&str]) -> (Option<i32>, String) {
     let output = Command::new(bin("afsmc"))
         .current_dir(cwd)
