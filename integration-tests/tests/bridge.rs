@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use afsmc_common::flags;
 use afsmc_config::Config;
-use afsmc_config::{Mode, PlantKind};
+use afsmc_config::{ControllerKind, Mode, PlantKind};
 use integration_tests::{
     assert_nothing_left, bin, bin_dir, instance, report, run_afsmc, scratch, start_afsmc,
     telemetry_lines, wait_for_child, workspace_root, Guard,
@@ -302,9 +302,19 @@ fn faulted_run(
     seconds: f64,
     fault: impl FnOnce(&Hosts, &mut Guard) -> Option<Guard>,
 ) -> Hosts {
+    // The pendulum at rest on its equilibrium, held there by a law whose output there is
+    // exactly 0 (the boundary-layer SMC: its model's f is 0 at the origin): x stays 0 to
+    // the bit however long the fault leaves the plant without control. With liu's moving
+    // reference, a fault stretched by a loaded machine let the pendulum fall (it goes
+    // from 0.1 to 1.05 rad in about half a second uncontrolled), and the run failed for
+    // the physics, not the transport these tests are about.
     let hosts = Hosts::new(test, |c| {
         c.run.mode = Mode::Realtime;
         c.run.duration_s = seconds;
+        c.controller.kind = ControllerKind::SmcBoundary;
+        c.reference.amplitude_rad = 0.0;
+        c.plant.initial_angle_rad = 0.0;
+        c.plant.initial_rate_rad_s = 0.0;
     });
     let (mut launcher, log) = hosts.start_launcher();
     let controller = wait_for_child(launcher.pid(), "afsmc-controller", BOUND);
