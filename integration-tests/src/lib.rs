@@ -313,6 +313,19 @@ pub fn config_file(dir: &Path, text: &str) -> String {
 
 /// Starts `afsmc-controller` alone for `instance` in `mode` with the default configuration,
 /// its log in `dir` (controller.log, controller.err), under a guard.
+/// Waits (at most `bound`) until a controller has attached to `port`'s instance: its state
+/// subscriber, its control publisher and its state-event listener are there.
+pub fn wait_for_controller_of(port: &afsmc_common::plant_port::PlantPort, bound: Duration) {
+    let start = Instant::now();
+    while !(port.peers().state_subscriber
+        && port.peers().control_publisher
+        && port.peers().state_listener)
+    {
+        assert!(start.elapsed() < bound, "the controller did not connect");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 pub fn start_controller(dir: &Path, instance: &str, mode: afsmc_config::Mode) -> Guard {
     let mut config = afsmc_config::Config::default();
     config.run.mode = mode;

@@ -14,7 +14,7 @@ use afsmc_common::wire::{ControllerStatus, ServiceNames};
 use afsmc_config::Mode;
 use integration_tests::{
     assert_nothing_left, bin, config_file, instance, report, run_afsmc, scratch, start_afsmc,
-    start_controller, telemetry_lines, wait_for_child, wait_for_new_child,
+    start_controller, telemetry_lines, wait_for_child, wait_for_controller_of, wait_for_new_child,
 };
 
 const BOUND: Duration = Duration::from_secs(120);
@@ -174,14 +174,7 @@ fn the_controller_rejects_bad_states_and_never_answers_old_ones() {
     )
     .unwrap();
     let mut controller = start_controller(&dir, &inst, Mode::Lockstep);
-    let start = Instant::now();
-    while !(port.peers().state_subscriber
-        && port.peers().control_publisher
-        && port.peers().state_listener)
-    {
-        assert!(start.elapsed() < BOUND, "the controller did not connect");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_controller_of(&port, BOUND);
     let mut exchange = |seq: u64, x1: f64, x2: f64| {
         let t = seq as f64 / 1000.0;
         let published = port.publish_state(seq, t, x1, x2, 0).unwrap();
@@ -255,14 +248,7 @@ fn a_state_flagged_last_tick_ends_the_run_without_a_safe_state() {
     let stop = AtomicBool::new(false);
     let mut port = PlantPort::open(&inst, 1_000_000, 11).unwrap();
     let mut controller = start_controller(&dir, &inst, Mode::Realtime);
-    let start = Instant::now();
-    while !(port.peers().state_subscriber
-        && port.peers().control_publisher
-        && port.peers().state_listener)
-    {
-        assert!(start.elapsed() < BOUND, "the controller did not connect");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for_controller_of(&port, BOUND);
     let mut exchange = |seq: u64, state_flags: u32| {
         let published = port
             .publish_state(seq, seq as f64 / 1000.0, 0.05, 0.0, state_flags)
