@@ -422,18 +422,9 @@ impl McapStream {
         for (i, message) in messages.into_iter().enumerate() {
             self.buf.clear();
             message.write_json(&mut self.buf)?;
-            let header = mcap::records::MessageHeader {
-                channel_id: self.channels[i],
-                // The sequence is k (an MCAP sequence is 32 bits: a 50-day run wraps).
-                sequence: row.k as u32,
-                log_time: at,
-                publish_time: at,
-            };
-            let Some(writer) = self.writer.as_mut() else {
+            // The sequence is k (an MCAP sequence is 32 bits: a 50-day run wraps).
+            if !self.write_buf(self.channels[i], row.k as u32, at)? {
                 return Ok(());
-            };
-            if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
-                return Err(self.fail(e));
             }
         }
         self.messages += 1;
@@ -482,20 +473,34 @@ impl McapStream {
         let at = self
             .start_unix_ns
             .saturating_add(self.clock.at(e.epoch, e.t_s, self.period_ns));
+        if !self.write_buf(channel, self.operator_messages as u32, at)? {
+            return Ok(());
+        }
+        self.operator_messages += 1;
+        Ok(())
+    }
+
+    /// Writes the message in `buf` on `channel_id`, logged and published at `at`; false
+    /// when there is no writer any more (a failure closed it).
+    fn write_buf(
+        &mut self,
+        channel_id: u16,
+        sequence: u32,
+        at: u64,
+    ) -> Result<bool, RecordingError> {
         let header = mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence: self.operator_messages as u32,
+            channel_id,
+            sequence,
             log_time: at,
             publish_time: at,
         };
         let Some(writer) = self.writer.as_mut() else {
-            return Ok(());
+            return Ok(false);
         };
         if let Err(e) = writer.write_to_known_channel(&header, &self.buf) {
             return Err(self.fail(e));
         }
-        self.operator_messages += 1;
-        Ok(())
+        Ok(true)
     }
 
     /// Messages written on [`OPERATOR_TOPIC`].
