@@ -161,18 +161,24 @@ pub fn start(
         shared: Arc::clone(&shared),
     };
     let (instance, config) = (instance.to_string(), config.clone());
+    // The thread stages the schedule and opens its services, then says so; the loop
+    // starts only then, so a thread slow to start (a loaded machine, nice 10) cannot let
+    // it run past a scheduled tick, nor end before the tick's event has a publisher.
+    let (staged_tx, staged_rx) = std::sync::mpsc::channel::<()>();
     let handle = std::thread::Builder::new()
         .name("operator".into())
         .spawn(move || {
             // Off the loop's CPU and below its priority: the loop is what must keep time.
             afsmc_common::realtime::apply_to_helper_thread(&config.realtime.for_controller());
-            if let Err(e) = serve(&instance, config, &shared, &stop) {
+            if let Err(e) = serve(&instance, config, &shared, &stop, staged_tx) {
                 tracing::error!(
                     "the operator's commands are not served: {:#}",
                     anyhow_like(&e)
                 );
             }
         })?;
+    // An error means the thread ended before staging; it has logged why.
+    let _ = staged_rx.recv();
     Ok((side, handle))
 }
 
@@ -196,19 +202,11 @@ fn serve(
     config: Config,
     shared: &Shared,
     stop: &AtomicBool,
+    staged: std::sync::mpsc::Sender<()>,
 ) -> Result<(), IpcError> {
-    let node = iox::create_node(&format!("controller-operator-{instance}"))?;
-    let commands = operator::open_commands(&node, instance)?;
-    let events = operator::open_events(&node, instance)?;
-    let server = operator::server(&commands, instance)?;
-    let event_publisher = iox::publisher(&events, &operator::events_service(instance))?;
-    let wake = operator::open_wake(&node, instance)?;
-    let wake_listener = iox::listener(&wake, &operator::wake_service(instance))?;
-    let events_name = operator::events_service(instance);
-    let period_ns = config.timing.period_ns;
-
     // The configuration in force (every change the loop has taken, once its event is out).
     let mut in_force = config.clone();
+    let period_ns = config.timing.period_ns;
     let mut next_id = 1u64;
     let mut in_flight: Vec<InFlight> = Vec::new();
 
@@ -240,6 +238,18 @@ fn serve(
             in_flight.pop();
         }
     }
+
+    let node = iox::create_node(&format!("controller-operator-{instance}"))?;
+    let commands = operator::open_commands(&node, instance)?;
+    let events = operator::open_events(&node, instance)?;
+    let server = operator::server(&commands, instance)?;
+    let event_publisher = iox::publisher(&events, &operator::events_service(instance))?;
+    let wake = operator::open_wake(&node, instance)?;
+    let wake_listener = iox::listener(&wake, &operator::wake_service(instance))?;
+    let events_name = operator::events_service(instance);
+    // The loop may start: what is scheduled is staged and the events have their publisher.
+    let _ = staged.send(());
+    drop(staged);
 
     loop {
         // Once stopping, one pass more: what the loop took last is published and answered.
