@@ -466,16 +466,31 @@ impl OperatorClient {
         timeout: std::time::Duration,
     ) -> Result<OperatorResponse, OperatorError> {
         let name = command_service(&self.instance);
-        request.sent_ns = iox::monotonic_ns();
-        let pending = self
-            .client
-            .send_copy(request)
-            .map_err(|e| IpcError::transfer("send", &name, e))?;
-        if pending.number_of_server_connections() == 0 {
-            return Err(no_controller(&self.instance));
-        }
-        iox::notify(&self.wake, &wake_service(&self.instance))?;
         let deadline = std::time::Instant::now() + timeout;
+        // A request that reached no server while the service lists one was sent before
+        // the connection to it was made (seen under load, one `set` in six): it was
+        // delivered to no one, so sending it again cannot duplicate it.
+        let pending = loop {
+            request.sent_ns = iox::monotonic_ns();
+            let pending = self
+                .client
+                .send_copy(request)
+                .map_err(|e| IpcError::transfer("send", &name, e))?;
+            if pending.number_of_server_connections() > 0 {
+                break pending;
+            }
+            if self.service.dynamic_config().number_of_servers() == 0 {
+                return Err(no_controller(&self.instance));
+            }
+            if std::time::Instant::now() >= deadline {
+                return Err(OperatorError::NoAnswer {
+                    instance: self.instance.clone(),
+                    waited_s: timeout.as_secs_f64(),
+                });
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        };
+        iox::notify(&self.wake, &wake_service(&self.instance))?;
         loop {
             if let Some(response) = pending
                 .receive()
