@@ -168,8 +168,6 @@ pub fn start(
     let handle = std::thread::Builder::new()
         .name("operator".into())
         .spawn(move || {
-            // Off the loop's CPU and below its priority: the loop is what must keep time.
-            afsmc_common::realtime::apply_to_helper_thread(&config.realtime.for_controller());
             if let Err(e) = serve(&instance, config, &shared, &stop, staged_tx) {
                 tracing::error!(
                     "the operator's commands are not served: {:#}",
@@ -250,6 +248,10 @@ fn serve(
     // The loop may start: what is scheduled is staged and the events have their publisher.
     let _ = staged.send(());
     drop(staged);
+    // Then off the loop's CPU and below its priority: the loop is what must keep time.
+    // (Not before: at nice 10 on a loaded machine, opening the services took long enough
+    // to hold the loop's start back.)
+    afsmc_common::realtime::apply_to_helper_thread(&config.realtime.for_controller());
 
     loop {
         // Once stopping, one pass more: what the loop took last is published and answered.

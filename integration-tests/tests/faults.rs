@@ -150,9 +150,16 @@ fn a_killed_plant_is_restarted_and_the_controller_follows_the_new_epoch() {
         "the restarted plant ran its whole duration as epoch 1"
     );
     assert_eq!(second[0][1], "0", "seq restarts at 0 in the new epoch");
+    // Followed at once: a controller that took seq 0 of the new epoch for an old state
+    // would answer nothing before the old epoch's last seq (about 1,000, the plant is
+    // killed 1.2 s after it starts). The count is loose: the ticks are realtime, and a
+    // loaded machine misses some (CI's load left 2,900–3,001 answered; a heavier one
+    // fewer).
+    let answered = second.iter().filter(|r| !r[8].is_empty()).count();
+    let first = second.iter().position(|r| !r[8].is_empty());
     assert!(
-        second.iter().filter(|r| !r[8].is_empty()).count() > 2900,
-        "the controller answers the new epoch"
+        first.is_some_and(|k| k < 500) && answered > 2000,
+        "the controller answers the new epoch: {answered} of 3001 ticks, the first at {first:?}"
     );
 }
 
