@@ -204,6 +204,9 @@ pub fn run(
                 if !safe {
                     safe = true;
                     status.safe_state_entries += 1;
+                    // Said now, not at the next status second: the launcher dates the
+                    // entry by the tick it has when it hears of it.
+                    next_status_ns = 0;
                     tracing::warn!(
                         watchdog_ns = live.watchdog_ns,
                         safe_u = live.safe_u,
