@@ -353,7 +353,8 @@ fn a_stalled_python_plant_puts_the_controller_in_its_safe_state() {
             .collect::<Vec<_>>()
     };
     assert!(at("injected-fault").contains(&1000), "{events:?}");
-    assert!(at("safe-state").iter().any(|&k| k >= 1000), "{events:?}");
+    // Dated by the last tick before the loss: the plant stalls before tick 1000's state.
+    assert!(at("safe-state").iter().any(|&k| k >= 999), "{events:?}");
     // The ticks the stall overran were skipped, each a miss with the fallback.
     assert!(
         r["timing"]["overruns"].as_u64().unwrap() >= 40,
