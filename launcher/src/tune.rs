@@ -986,6 +986,23 @@ fn simplex(center: &[f64], step: f64, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
     vertices
 }
 
+/// Keeps the memory a run frees for the next run, in whichever thread it runs.
+///
+/// Each in-process run allocates its rows (2.7 MB for 20 s) and its metrics' series
+/// afresh. With glibc's defaults, in the worker threads' heaps blocks this large are
+/// mapped for a run and given back after it, so every run faults its pages in again: a
+/// `--budget 60` search had 195,000 page faults on two threads, against 3,600 on one.
+/// Fixed mapping and trimming thresholds keep the blocks in the heaps: 6,000 faults on
+/// two threads. (The search's result does not depend on where its memory comes from.)
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; the values are in range.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
 /// Searches the parameters; `progress` hears of every evaluation.
 pub fn tune(
     options: &TuneOptions,
@@ -998,6 +1015,7 @@ pub fn tune(
     if n == 0 {
         return Err(TuneError::NoParameters);
     }
+    keep_freed_memory();
     if !(options.step_decades > 0.0 && options.step_decades.is_finite()) {
         return Err(TuneError::BadStep {
             step: options.step_decades,
