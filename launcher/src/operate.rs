@@ -144,6 +144,10 @@ impl GetLoad {
                         result.answered += 1;
                         times.push((iox::monotonic_ns() - sent) as f64 / 1e3);
                     }
+                    // The controller has stopped serving: the run has ended (a soak's
+                    // last requests met it; they were counted as failures before). The
+                    // load ends with it.
+                    Err(OperatorError::NoController { .. }) => break,
                     Err(_) => result.failed += 1,
                 }
                 next += period;
