@@ -62,6 +62,23 @@ pub struct ControlInput {
     pub wire_version: u32,
 }
 
+impl ControlInput {
+    /// The answer to `state`: u and the controller's `flags`, stamped with the clock now
+    /// (the state's epoch, seq and `publish_ns` echoed).
+    #[inline]
+    pub fn answering(state: &PlantState, u: f64, flags: u32) -> Self {
+        Self {
+            epoch: state.epoch,
+            seq: state.seq,
+            state_publish_ns: state.publish_ns,
+            publish_ns: crate::iox::monotonic_ns(),
+            u,
+            flags,
+            wire_version: WIRE_VERSION,
+        }
+    }
+}
+
 /// What the controller computed at one tick. On `afsmc/<instance>/telemetry/controller`.
 #[derive(
     Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,

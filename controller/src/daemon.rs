@@ -242,15 +242,7 @@ pub fn run(
         // A warm-up state (docs/wire.md §5.1) is answered at once with u = 0 and changes
         // nothing else: no step of the law, no sequence, no telemetry, no watchdog.
         if sample.flags & flags::WARMUP != 0 && sample.wire_version == WIRE_VERSION {
-            port.publish_control(ControlInput {
-                epoch: sample.epoch,
-                seq: sample.seq,
-                state_publish_ns: sample.publish_ns,
-                publish_ns: iox::monotonic_ns(),
-                u: 0.0,
-                flags: flags::WARMUP_ANSWER,
-                wire_version: WIRE_VERSION,
-            })?;
+            port.publish_control(ControlInput::answering(&sample, 0.0, flags::WARMUP_ANSWER))?;
             status.warmup_answered += 1;
             continue;
         }
@@ -330,15 +322,11 @@ pub fn run(
             && period_ok
             && next_in_sequence
         {
-            port.publish_control(ControlInput {
-                epoch: sample.epoch,
-                seq: sample.seq,
-                state_publish_ns: sample.publish_ns,
-                publish_ns: iox::monotonic_ns(),
-                u: live.safe_u,
-                flags: flags::REJECTED_STATE,
-                wire_version: WIRE_VERSION,
-            })?;
+            port.publish_control(ControlInput::answering(
+                &sample,
+                live.safe_u,
+                flags::REJECTED_STATE,
+            ))?;
         }
         // A tick boundary: what the operator staged for this tick takes effect now, before
         // the law takes the state (only at an accepted state: a rejected one, whatever
@@ -396,15 +384,7 @@ pub fn run(
         if estopped && observation.is_some() {
             // An operator's estop: the safe value answers the tick; the law is not
             // stepped, so θ is kept as it was.
-            port.publish_control(ControlInput {
-                epoch: sample.epoch,
-                seq: sample.seq,
-                state_publish_ns: sample.publish_ns,
-                publish_ns: iox::monotonic_ns(),
-                u: live.safe_u,
-                flags: flags::ESTOP,
-                wire_version: WIRE_VERSION,
-            })?;
+            port.publish_control(ControlInput::answering(&sample, live.safe_u, flags::ESTOP))?;
             tick.note_sent(live.safe_u);
             status.answered += 1;
             status.safe_controls += 1;
@@ -430,15 +410,7 @@ pub fn run(
             if every(faults.delay_control_every, sample.seq) {
                 std::thread::sleep(Duration::from_micros(faults.delay_control_us));
             }
-            port.publish_control(ControlInput {
-                epoch: sample.epoch,
-                seq: sample.seq,
-                state_publish_ns: sample.publish_ns,
-                publish_ns: iox::monotonic_ns(),
-                u: out.u,
-                flags: out.flags,
-                wire_version: WIRE_VERSION,
-            })?;
+            port.publish_control(ControlInput::answering(&sample, out.u, out.flags))?;
             status.answered += 1;
             row.xd_rad = out.xd;
             row.e_rad = out.e;

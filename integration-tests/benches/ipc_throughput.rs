@@ -270,15 +270,7 @@ fn pong(instance: &str) {
             if s.seq == STOP_SEQ {
                 return;
             }
-            let answer = ControlInput {
-                epoch: s.epoch,
-                seq: s.seq,
-                state_publish_ns: s.publish_ns,
-                publish_ns: iox::monotonic_ns(),
-                u: 0.0,
-                flags: 0,
-                wire_version: WIRE_VERSION,
-            };
+            let answer = ControlInput::answering(&s, 0.0, 0);
             iox::send(&control, answer, &names.control).expect("send the control");
             control_notifier.notify().expect("notify the control event");
         }

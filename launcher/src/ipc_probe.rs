@@ -298,15 +298,7 @@ fn echo(config: &Config, instance: &str, stop: &AtomicBool) -> Result<(), IpcErr
             last_publish_ns = Some(s.publish_ns);
             iox::send(
                 &control,
-                ControlInput {
-                    epoch: s.epoch,
-                    seq: s.seq,
-                    state_publish_ns: s.publish_ns,
-                    publish_ns: iox::monotonic_ns(),
-                    u: 0.0,
-                    flags: 0,
-                    wire_version: WIRE_VERSION,
-                },
+                ControlInput::answering(&s, 0.0, 0),
                 &names.control,
             )?;
             iox::notify(&control_notifier, &names.control_event)?;
