@@ -218,9 +218,13 @@ fn watch_shows_a_realtime_instance_live_and_says_when_it_has_ended() {
         ],
     );
 
-    // Live: the instance's name, its charts and numbers, and a tick that moves on.
-    let live = tmux.wait_for("LIVE with the first seconds of telemetry", |s| {
-        s.contains("LIVE") && number_after(s, "\ntick ").is_some_and(|k| k >= 200.0)
+    // Live: the instance's name, its charts and numbers, and a tick that moves on. The
+    // plant's rows and the controller's arrive on two services; the numbers line shows
+    // ĝ as "—" until the first controller row since attaching has come in.
+    let live = tmux.wait_for("LIVE with the first seconds of both telemetries", |s| {
+        s.contains("LIVE")
+            && number_after(s, "\ntick ").is_some_and(|k| k >= 200.0)
+            && number_after(s, "ĝ ").is_some()
     });
     for needle in [
         &format!("afsmc watch — instance {inst}"),
