@@ -114,19 +114,107 @@ pub fn apply_to_helper_thread(config: &RealtimeConfig) {
         let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
         libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
+    if config.pin_cpu {
+        avoid_cpus(&[config.cpu]);
+    }
+}
+
+/// The calling thread's CPU affinity, to give back later to what it starts.
+pub fn current_affinity() -> Option<libc::cpu_set_t> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, and sched_getaffinity writes at
+    // most its size into it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let rc = libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+        (rc == 0).then_some(set)
+    }
+}
+
+/// Sets the calling thread's CPU affinity; false if the kernel refused it.
+pub fn set_affinity(set: &libc::cpu_set_t) -> bool {
+    // SAFETY: `set` is a valid cpu_set_t of the size passed (pid 0: the calling thread).
+    unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) == 0 }
+}
+
+/// The CPUs a pinned loop runs on: the plant's `cpu` and the controller's own, if it has
+/// one. Empty when the loop is not pinned.
+pub fn loop_cpus(config: &RealtimeConfig) -> Vec<usize> {
+    if !config.pin_cpu {
+        return Vec::new();
+    }
+    let mut cpus = vec![config.cpu];
+    cpus.extend(config.controller_cpu.filter(|&c| c != config.cpu));
+    cpus
+}
+
+/// Keeps the calling thread on every online CPU but `cpus`, when at least one other CPU
+/// is online; returns whether it did. (What cannot be applied is left as it is.)
+pub fn avoid_cpus(cpus: &[usize]) -> bool {
     // SAFETY: sysconf has no preconditions.
     let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
     let set_size = 8 * std::mem::size_of::<libc::cpu_set_t>();
     let online = usize::try_from(online).unwrap_or(1).min(set_size);
-    if config.pin_cpu && online > 1 {
-        // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it
-        // (every index is below `online` ≤ CPU_SETSIZE).
-        unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for cpu in (0..online).filter(|&c| c != config.cpu) {
-                libc::CPU_SET(cpu, &mut set);
-            }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+    let others: Vec<usize> = (0..online).filter(|c| !cpus.contains(c)).collect();
+    if cpus.is_empty() || others.is_empty() {
+        return false;
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it (every
+    // index is below `online` ≤ CPU_SETSIZE).
+    let set = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &cpu in &others {
+            libc::CPU_SET(cpu, &mut set);
         }
+        set
+    };
+    set_affinity(&set)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn has(set: &libc::cpu_set_t, cpu: usize) -> bool {
+        // SAFETY: CPU_ISSET reads within the set (cpu < CPU_SETSIZE).
+        unsafe { libc::CPU_ISSET(cpu, set) }
+    }
+
+    #[test]
+    fn a_thread_kept_off_the_loops_cpus_runs_on_the_others_and_gets_its_affinity_back() {
+        let config = RealtimeConfig {
+            controller_cpu: Some(1),
+            ..RealtimeConfig::default()
+        };
+        assert_eq!(loop_cpus(&config), vec![0, 1]);
+        assert_eq!(
+            loop_cpus(&RealtimeConfig {
+                pin_cpu: false,
+                ..config.clone()
+            }),
+            Vec::<usize>::new()
+        );
+        // In a thread of its own: affinity is per thread, and the test's must not change.
+        std::thread::spawn(|| {
+            let Some(before) = current_affinity() else {
+                return;
+            };
+            // SAFETY: sysconf has no preconditions.
+            let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+            let allowed: Vec<usize> = (0..online).filter(|&c| has(&before, c)).collect();
+            let kept = avoid_cpus(&[0]);
+            let now = current_affinity().unwrap_or(before);
+            if online > 1 && allowed.iter().any(|&c| c != 0) {
+                assert!(kept, "kept off CPU 0 with {online} CPUs online");
+                assert!(!has(&now, 0));
+            }
+            // Every CPU is the loop's: nothing to move to, nothing changes.
+            let all: Vec<usize> = (0..online).collect();
+            assert!(!avoid_cpus(&all));
+            assert!(set_affinity(&before));
+            let back = current_affinity().unwrap_or(now);
+            assert!(allowed.iter().all(|&c| has(&back, c)));
+        })
+        .join()
+        .unwrap();
     }
 }

@@ -618,11 +618,16 @@ fn safe_state_unrecorded(instance: &str) -> Option<u64> {
 /// A child never outlives the launcher: the kernel sends it SIGTERM when the launcher
 /// dies, even by SIGKILL (PR_SET_PDEATHSIG), so no orphan keeps driving an instance. The
 /// children are started from the launcher's main thread, whose end is the process's end.
+///
+/// A child also starts with the launcher's own CPU affinity, not the one the launcher's
+/// threads keep during a pinned realtime run ([`OffLoopCpus`]): a plant command that does
+/// not pin itself runs where it would have run.
 fn die_with_launcher(command: &mut Command) {
     use std::os::unix::process::CommandExt as _;
     let launcher = std::process::id();
+    let affinity = LAUNCHER_AFFINITY.get().copied().flatten();
     // SAFETY: the closure runs in the child between fork and exec and calls only
-    // async-signal-safe functions (prctl, getppid, _exit).
+    // async-signal-safe functions (prctl, getppid, sched_setaffinity, _exit).
     unsafe {
         command.pre_exec(move || {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
@@ -630,8 +635,49 @@ fn die_with_launcher(command: &mut Command) {
             if libc::getppid() as u32 != launcher {
                 libc::_exit(1);
             }
+            if let Some(set) = &affinity {
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set);
+            }
             Ok(())
         });
+    }
+}
+
+/// The launcher's CPU affinity before a pinned run kept its threads off the loop's CPUs.
+static LAUNCHER_AFFINITY: std::sync::OnceLock<Option<libc::cpu_set_t>> = std::sync::OnceLock::new();
+
+/// While it lives, the calling thread (the launcher's main thread, which drains the
+/// telemetry every 5 ms) and the threads it starts (the telemetry writer) stay off the
+/// CPUs of a pinned loop, when another CPU exists: on the loop's CPU they would take
+/// turns with the controller and the plant under the normal scheduler, and a woken
+/// controller can wait behind them for hundreds of µs. The probes and a soak's busy load
+/// set their own CPUs. Dropped, it gives the thread its affinity back.
+struct OffLoopCpus {
+    before: Option<libc::cpu_set_t>,
+}
+
+impl OffLoopCpus {
+    fn keep(config: &afsmc_config::RealtimeConfig) -> Self {
+        let before = afsmc_common::realtime::current_affinity();
+        LAUNCHER_AFFINITY.get_or_init(|| before);
+        let moved = afsmc_common::realtime::avoid_cpus(&afsmc_common::realtime::loop_cpus(config));
+        if moved {
+            tracing::debug!(
+                "the launcher's threads run off the loop's CPUs {:?}",
+                afsmc_common::realtime::loop_cpus(config)
+            );
+        }
+        Self {
+            before: before.filter(|_| moved),
+        }
+    }
+}
+
+impl Drop for OffLoopCpus {
+    fn drop(&mut self) {
+        if let Some(set) = &self.before {
+            afsmc_common::realtime::set_affinity(set);
+        }
     }
 }
 
@@ -910,6 +956,7 @@ pub fn run_two_process(
 
     let ticks = tick_count(config.run.duration_s, config.timing.period_ns);
     let realtime = config.run.mode == afsmc_config::Mode::Realtime;
+    let _off_loop_cpus = realtime.then(|| OffLoopCpus::keep(&config.realtime));
     let writer = match options.sink {
         Some(sink) => Some(
             SinkThread::start(sink).map_err(|source| LaunchError::Spawn {
@@ -1001,6 +1048,10 @@ pub fn run_two_process(
         .map(|_| {
             let stop = std::sync::Arc::clone(&probe_stop);
             std::thread::spawn(move || {
+                // The load goes where the scheduler puts it, the loop's CPUs included.
+                if let Some(Some(set)) = LAUNCHER_AFFINITY.get() {
+                    afsmc_common::realtime::set_affinity(set);
+                }
                 let mut x = 0u64;
                 while !stop.load(Ordering::Relaxed) {
                     x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));

@@ -16,7 +16,7 @@ use crate::timing::{Hist, Miss};
 
 /// The version of `soak.json`'s own sections (docs/report.md). Version 2: the bare-IPC
 /// probe, the attribution of misses, and the misses check judged on our misses only.
-pub const SOAK_SCHEMA: &str = "afsmc-soak/2";
+pub const SOAK_SCHEMA: &str = "afsmc-soak/3";
 
 /// The largest of our misses listed in soak.md and soak.json.
 pub const LARGEST_LISTED: usize = 10;
@@ -174,6 +174,46 @@ pub struct MissEpisode {
     pub skipped: u64,
     /// The latest the plant woke for one of them (µs).
     pub max_lateness_us: f64,
+    /// Of those, ticks the controller answered (it has a telemetry row for them).
+    pub answered: u64,
+    /// The longest the controller took to wake after one of their states was published
+    /// (µs); `None` when it answered none of them.
+    pub max_state_age_us: Option<f64>,
+    /// The longest the control law took for one of them (µs).
+    pub max_compute_us: Option<f64>,
+}
+
+/// Where our misses lost their time: the leg of the round trip that overran.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct OursByLeg {
+    /// The controller woke after the deadline had passed (state age + law ≥ the control
+    /// deadline): it was not run in time after the state's notification.
+    pub controller_woke_late: u64,
+    /// The controller answered within the deadline, but the plant had not taken the
+    /// control by then: the control's notification, or the plant's wake-up on it, was late.
+    pub control_reached_the_plant_late: u64,
+    /// The controller has no row for the tick: it never saw that state (a newer one had
+    /// come, or it was not running), or its row was lost.
+    pub unanswered: u64,
+    /// The controller rejected the state (no law ran).
+    pub rejected: u64,
+}
+
+impl OursByLeg {
+    pub fn of(ours: &[Miss], deadline_ns: u64) -> Self {
+        let mut by = Self::default();
+        for m in ours {
+            match m.controller {
+                None => by.unanswered += 1,
+                Some(c) if c.rejected => by.rejected += 1,
+                Some(c) if c.state_age_ns + c.compute_ns >= deadline_ns => {
+                    by.controller_woke_late += 1;
+                }
+                Some(_) => by.control_reached_the_plant_late += 1,
+            }
+        }
+        by
+    }
 }
 
 /// The deadline misses, each classed as a platform stall or ours.
@@ -195,6 +235,8 @@ pub struct MissAttribution {
     pub grid_found: bool,
     /// Misses beyond the [`crate::timing::MAX_MISSES`] kept: not classed, counted ours.
     pub not_classed: u64,
+    /// Our misses kept (all but `not_classed`), by the leg that overran.
+    pub ours_by_leg: OursByLeg,
     /// The largest runs of our misses (longest first, then latest), at most
     /// [`LARGEST_LISTED`].
     pub largest_ours: Vec<MissEpisode>,
@@ -232,14 +274,26 @@ pub fn platform_stalls(
 pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
     let mut episodes: Vec<MissEpisode> = Vec::new();
     let mut last: Option<(u64, u64)> = None;
+    let max = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        (a, b) => a.or(b),
+    };
     for m in ours {
         let lateness_us = m.lateness_ns as f64 / 1e3;
+        let age_us = m.controller.map(|c| c.state_age_ns as f64 / 1e3);
+        let compute_us = m
+            .controller
+            .filter(|c| !c.rejected)
+            .map(|c| c.compute_ns as f64 / 1e3);
         match episodes.last_mut() {
             Some(e) if last == Some((m.epoch, m.seq.wrapping_sub(1))) => {
                 e.last_tick = m.seq;
                 e.ticks += 1;
                 e.skipped += u64::from(m.skipped);
                 e.max_lateness_us = e.max_lateness_us.max(lateness_us);
+                e.answered += u64::from(m.controller.is_some());
+                e.max_state_age_us = max(e.max_state_age_us, age_us);
+                e.max_compute_us = max(e.max_compute_us, compute_us);
             }
             _ => episodes.push(MissEpisode {
                 first_tick: m.seq,
@@ -247,6 +301,9 @@ pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
                 ticks: 1,
                 skipped: u64::from(m.skipped),
                 max_lateness_us: lateness_us,
+                answered: u64::from(m.controller.is_some()),
+                max_state_age_us: age_us,
+                max_compute_us: compute_us,
             }),
         }
         last = Some((m.epoch, m.seq));
@@ -364,6 +421,7 @@ impl SoakReport {
                 .map_or(0, |p| p.stalls.len() as u64 + p.stalls_not_kept),
             grid_found: grid.is_some(),
             not_classed: t.deadline_misses.saturating_sub(lt.misses.len() as u64),
+            ours_by_leg: OursByLeg::of(&ours_kept, config.timing.control_deadline_ns),
             largest_ours: largest_episodes(&ours_kept, LARGEST_LISTED),
         };
         let ours_per_million = ours as f64 * 1e6 / ticks;
@@ -589,11 +647,20 @@ impl SoakReport {
             if m.not_classed > 0 { format!(" {} misses beyond those kept could not be classed and are counted ours.", m.not_classed) } else { String::new() },
             m.probe_stalls
         );
+        if m.ours > 0 {
+            let b = &m.ours_by_leg;
+            let _ = writeln!(
+                s,
+                "\nWhere our misses lost their time (from the controller's row of each missed tick): the controller woke after the deadline had passed in {}; it answered within the deadline but the plant had not taken the control by then in {}; it has no row for the tick (it never saw that state) in {}; it rejected the state in {}.",
+                b.controller_woke_late, b.control_reached_the_plant_late, b.unanswered, b.rejected
+            );
+        }
         if !m.largest_ours.is_empty() {
             let _ = writeln!(
                 s,
-                "\nThe largest of our misses (runs of consecutive missed ticks):\n\n| ticks | missed ticks | of them skipped | latest plant wake-up (µs) |\n|---|---|---|---|"
+                "\nThe largest of our misses (runs of consecutive missed ticks):\n\n| ticks | missed ticks | of them skipped | latest plant wake-up (µs) | answered by the controller | its longest wake after the state (µs) | its longest law (µs) |\n|---|---|---|---|---|---|---|"
             );
+            let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.1}"));
             for e in &m.largest_ours {
                 let span = if e.first_tick == e.last_tick {
                     e.first_tick.to_string()
@@ -602,8 +669,13 @@ impl SoakReport {
                 };
                 let _ = writeln!(
                     s,
-                    "| {span} | {} | {} | {:.1} |",
-                    e.ticks, e.skipped, e.max_lateness_us
+                    "| {span} | {} | {} | {:.1} | {} | {} | {} |",
+                    e.ticks,
+                    e.skipped,
+                    e.max_lateness_us,
+                    e.answered,
+                    us(e.max_state_age_us),
+                    us(e.max_compute_us)
                 );
             }
         }
@@ -643,7 +715,42 @@ mod tests {
             seq,
             lateness_ns: seq as i64,
             skipped: false,
+            round_trip_ns: 0,
+            controller: None,
         }
+    }
+
+    #[test]
+    fn our_misses_are_classed_by_the_leg_that_overran() {
+        let side = |age_us: u64, rejected: bool| {
+            Some(crate::timing::ControllerSide {
+                epoch: 7,
+                seq: 0,
+                state_age_ns: age_us * 1000,
+                compute_ns: 2000,
+                rejected,
+            })
+        };
+        let mut ours: Vec<Miss> = (0..5).map(miss).collect();
+        ours[0].controller = side(799, false); // 799 + 2 µs ≥ 800 µs
+        ours[1].controller = side(900, false);
+        ours[2].controller = side(30, false);
+        ours[3].controller = side(30, true);
+        let by = OursByLeg::of(&ours, 800_000);
+        assert_eq!(
+            by,
+            OursByLeg {
+                controller_woke_late: 2,
+                control_reached_the_plant_late: 1,
+                unanswered: 1,
+                rejected: 1,
+            }
+        );
+        let e = largest_episodes(&ours, 1);
+        assert_eq!((e[0].ticks, e[0].answered), (5, 4));
+        assert_eq!(e[0].max_state_age_us, Some(900.0));
+        // A rejected state ran no law: its compute is not the law's.
+        assert_eq!(e[0].max_compute_us, Some(2.0));
     }
 
     #[test]

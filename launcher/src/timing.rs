@@ -139,6 +139,29 @@ pub struct LoopTiming {
     overruns: u64,
     /// Every deadline miss, in order, for its attribution (at most [`MAX_MISSES`]).
     pub misses: Vec<Miss>,
+    /// The last controller rows' timing, for a miss whose plant row comes after them.
+    recent_controller: [ControllerSide; RECENT_CONTROLLER_ROWS],
+    recent_next: usize,
+    /// Misses (indices into `misses`) whose controller row has not come yet.
+    awaiting_controller: Vec<usize>,
+}
+
+/// Controller rows remembered for the misses' plant rows that come after them.
+const RECENT_CONTROLLER_ROWS: usize = 64;
+/// Misses waiting for their controller row at most; the oldest gives up first.
+const AWAITING_CONTROLLER: usize = 256;
+
+/// The controller's side of one tick, as its telemetry row says it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ControllerSide {
+    pub epoch: u64,
+    pub seq: u64,
+    /// State published → controller awake (ns).
+    pub state_age_ns: u64,
+    /// Time in the control law (ns); 0 for a rejected state.
+    pub compute_ns: u64,
+    /// The state was rejected: no law ran for it.
+    pub rejected: bool,
 }
 
 /// One deadline miss of the loop, as the plant's telemetry row says it.
@@ -151,6 +174,11 @@ pub struct Miss {
     pub lateness_ns: i64,
     /// The tick was skipped: its deadline passed before the plant could run it.
     pub skipped: bool,
+    /// State published → control received, on the plant's clock (ns); 0 if none came
+    /// before the plant moved on.
+    pub round_trip_ns: u64,
+    /// The controller's row of that tick, if it answered it.
+    pub controller: Option<ControllerSide>,
 }
 
 impl LoopTiming {
@@ -170,6 +198,15 @@ impl LoopTiming {
             worst_miss: None,
             overruns: 0,
             misses: Vec::new(),
+            recent_controller: [ControllerSide {
+                epoch: u64::MAX,
+                seq: u64::MAX,
+                state_age_ns: 0,
+                compute_ns: 0,
+                rejected: false,
+            }; RECENT_CONTROLLER_ROWS],
+            recent_next: 0,
+            awaiting_controller: Vec::with_capacity(AWAITING_CONTROLLER),
         }
     }
 
@@ -184,11 +221,24 @@ impl LoopTiming {
                 self.worst_miss = Some((p.lateness_ns, p.seq));
             }
             if self.misses.len() < MAX_MISSES {
+                let controller = self
+                    .recent_controller
+                    .iter()
+                    .find(|c| c.epoch == p.epoch && c.seq == p.seq)
+                    .copied();
+                if controller.is_none() {
+                    if self.awaiting_controller.len() == AWAITING_CONTROLLER {
+                        self.awaiting_controller.remove(0);
+                    }
+                    self.awaiting_controller.push(self.misses.len());
+                }
                 self.misses.push(Miss {
                     epoch: p.epoch,
                     seq: p.seq,
                     lateness_ns: p.lateness_ns,
                     skipped: p.flags & flags::SKIPPED_TICK != 0,
+                    round_trip_ns: p.round_trip_ns,
+                    controller,
                 });
             }
         }
@@ -218,8 +268,28 @@ impl LoopTiming {
     /// One row of controller telemetry.
     pub fn add_controller(&mut self, c: &ControllerTelemetry) {
         self.state_age.record(c.state_age_ns as i64);
-        if c.flags & flags::REJECTED_STATE == 0 {
+        let rejected = c.flags & flags::REJECTED_STATE != 0;
+        if !rejected {
             self.compute.record(c.compute_ns as i64);
+        }
+        let side = ControllerSide {
+            epoch: c.epoch,
+            seq: c.seq,
+            state_age_ns: c.state_age_ns,
+            compute_ns: if rejected { 0 } else { c.compute_ns },
+            rejected,
+        };
+        self.recent_controller[self.recent_next] = side;
+        self.recent_next = (self.recent_next + 1) % RECENT_CONTROLLER_ROWS;
+        if let Some(at) = self.awaiting_controller.iter().position(|&i| {
+            self.misses
+                .get(i)
+                .is_some_and(|m| m.epoch == c.epoch && m.seq == c.seq)
+        }) {
+            let i = self.awaiting_controller.remove(at);
+            if let Some(m) = self.misses.get_mut(i) {
+                m.controller = Some(side);
+            }
         }
     }
 
@@ -263,7 +333,7 @@ impl LoopTiming {
 /// The stalls the timer probe keeps at most (each 16 bytes: 1 MB); beyond, they are counted.
 pub const MAX_STALLS: usize = 65_536;
 
-/// The misses the loop keeps for their attribution at most (each 32 bytes: 32 MB).
+/// The misses the loop keeps for their attribution at most (each 80 bytes: 80 MB).
 pub const MAX_MISSES: usize = 1 << 20;
 
 /// What the timer probe measured.
@@ -379,5 +449,62 @@ mod tests {
             4
         );
         assert_eq!(timing.tick_lateness_us.unwrap().count, 3);
+    }
+
+    #[test]
+    fn a_miss_gets_its_controller_row_whichever_comes_first() {
+        let mut t = LoopTiming::new(true, 1_000_000);
+        let plant = |seq| PlantTelemetry {
+            epoch: 1,
+            seq,
+            t_s: 0.0,
+            x1_rad: 0.0,
+            x2_rad_s: 0.0,
+            f: 0.0,
+            g: 0.0,
+            d: 0.0,
+            u_applied: 0.0,
+            u_received: f64::NAN,
+            round_trip_ns: 0,
+            lateness_ns: 10_000,
+            flags: flags::DEADLINE_MISS,
+            wire_version: 1,
+        };
+        let controller = |seq, state_age_ns| ControllerTelemetry {
+            epoch: 1,
+            seq,
+            t_s: 0.0,
+            x1_rad: 0.0,
+            x2_rad_s: 0.0,
+            xd_rad: 0.0,
+            e_rad: 0.0,
+            s: 0.0,
+            u: 0.0,
+            f_hat: 0.0,
+            g_hat: 0.0,
+            h_hat: 0.0,
+            compute_ns: 1_500,
+            state_age_ns,
+            flags: 0,
+            wire_version: 1,
+        };
+        // Tick 5: the controller's row first; tick 6: the plant's first; tick 7: none.
+        t.add_controller(&controller(5, 900_000));
+        t.add_plant(&plant(5));
+        t.add_plant(&plant(6));
+        t.add_plant(&plant(7));
+        t.add_controller(&controller(6, 40_000));
+        let sides: Vec<_> = t
+            .misses
+            .iter()
+            .map(|m| m.controller.map(|c| c.state_age_ns))
+            .collect();
+        assert_eq!(sides, vec![Some(900_000), Some(40_000), None]);
+        // A row of another epoch is not that tick's.
+        t.add_controller(&ControllerTelemetry {
+            epoch: 2,
+            ..controller(7, 1)
+        });
+        assert_eq!(t.misses[2].controller, None);
     }
 }
