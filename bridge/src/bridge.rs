@@ -221,6 +221,14 @@ trait Route {
     fn listener_fd(&self) -> Option<i32> {
         None
     }
+    /// Export: takes in the notifications already pending before the loop polls the
+    /// descriptor; true if there were any, or if samples wait that the next
+    /// [`Route::forward`] sends. A notify that lands while notifications are taken in can
+    /// leave iceoryx2's event marked notified with its datagram read, and the descriptor
+    /// silent until they are taken in again (`afsmc_common::iox::wait_for_event`).
+    fn pending(&self) -> bool {
+        false
+    }
     /// Counters, in words, for the summary at exit.
     fn summary(&self) -> String;
     fn spec(&self) -> &Spec;
@@ -400,6 +408,20 @@ impl<T: Wire + ZeroCopySend> Route for Export<T> {
             .as_ref()
             // SAFETY: the descriptor stays owned by the listener, which outlives the poll.
             .map(|l| unsafe { l.file_descriptor().native_handle() })
+    }
+
+    fn pending(&self) -> bool {
+        let Some(listener) = &self.listener else {
+            return false;
+        };
+        let mut any = false;
+        let _ = listener.try_wait(|_| any = true);
+        // A staged route keeps its samples queued until maintenance on purpose.
+        any || (!self.c.spec.staged
+            && self
+                .subscriber
+                .as_ref()
+                .is_some_and(|s| s.has_samples().unwrap_or(false)))
     }
 
     fn summary(&self) -> String {
@@ -840,6 +862,12 @@ pub fn run(
             }
         }
 
+        // Every route's notifications taken in (no short cut), then poll only if none
+        // was pending.
+        let pending = routes.iter().fold(false, |any, r| r.pending() | any);
+        if pending {
+            continue;
+        }
         let mut fds = [libc::pollfd {
             fd: -1,
             events: libc::POLLIN,

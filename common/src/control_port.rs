@@ -69,14 +69,13 @@ impl ControlPort {
     /// With `spin` = (from, until) on CLOCK_MONOTONIC, it busy-polls in that interval
     /// instead of blocking (realtime.controller-spin-us).
     pub fn wait_for_state(&self, timeout: Duration, spin: Option<(u64, u64)>) -> Wake {
-        let wake = match spin {
+        let ready = || self.state.has_samples().unwrap_or(false);
+        match spin {
             Some((from, until)) => {
-                iox::wait_for_event_spinning(&self.state_listener, timeout, from, until)
+                iox::wait_for_event_spinning(&self.state_listener, timeout, from, until, ready)
             }
-            None => iox::wait_for_event(&self.state_listener, timeout),
-        };
-        iox::drain(&self.state_listener);
-        wake
+            None => iox::wait_for_event(&self.state_listener, timeout, ready),
+        }
     }
 
     /// The next state sample received, oldest first, and whether it came from the plant

@@ -721,7 +721,7 @@ pub fn sleep_until_ns(deadline_ns: u64) -> bool {
 /// What [`wait_for_event`] saw.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Wake {
-    /// The listener has notifications (drain them with `try_wait`).
+    /// The listener had notifications (taken in), or what it announces was already there.
     Event,
     /// The timeout passed.
     Timeout,
@@ -729,9 +729,31 @@ pub enum Wake {
     Interrupted,
 }
 
-/// Waits until `listener` has a notification, until `timeout`, or until a signal.
+/// Waits until `listener` has a notification or `ready()` says that what it announces is
+/// already there (a subscriber's samples), until `timeout`, or until a signal.
 /// Nanosecond resolution (ppoll), unlike iceoryx2's millisecond WaitSet timeouts.
-pub fn wait_for_event(listener: &Listener<ipc::Service>, timeout: Duration) -> Wake {
+///
+/// It first takes in the notifications already pending, and returns at once if there
+/// were any or if `ready()`. That is needed because iceoryx2 0.10's event is a Unix
+/// datagram plus a notification state in shared memory, and a notifier sends the datagram
+/// only when the state is not already "notified". A notify that lands while the listener
+/// is taking notifications in (between its reset of the state and its read of the socket)
+/// leaves the state "notified" with its datagram read: the descriptor then stays silent,
+/// and every later notify is skipped, until the listener takes notifications in again.
+/// Polled bare, the controller's descriptor slept until its watchdog, four ticks later:
+/// 106 of 110 deadline misses in a 5-minute soak were ticks it never answered, and 7
+/// misses were left once it waited this way. Taking them in here clears such a state,
+/// and `ready()` finds the sample whose datagram was read.
+pub fn wait_for_event(
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+    ready: impl Fn() -> bool,
+) -> Wake {
+    let mut pending = false;
+    let _ = listener.try_wait(|_| pending = true);
+    if pending || ready() {
+        return Wake::Event;
+    }
     // SAFETY: the descriptor stays owned by `listener`, which outlives this call.
     let fd = unsafe { listener.file_descriptor().native_handle() };
     let mut pfd = libc::pollfd {
@@ -759,33 +781,33 @@ pub fn wait_for_event_spinning(
     timeout: Duration,
     spin_from_ns: u64,
     spin_until_ns: u64,
+    ready: impl Fn() -> bool,
 ) -> Wake {
     let start = monotonic_ns();
     let end = start.saturating_add(timeout.as_nanos().min(u128::from(u64::MAX)) as u64);
     let spin_from = spin_from_ns.clamp(start, end);
     let spin_until = spin_until_ns.clamp(spin_from, end);
     if spin_from > start {
-        match wait_for_event(listener, Duration::from_nanos(spin_from - start)) {
+        match wait_for_event(listener, Duration::from_nanos(spin_from - start), &ready) {
             Wake::Timeout => {}
             other => return other,
         }
     }
     loop {
-        match wait_for_event(listener, Duration::ZERO) {
+        match wait_for_event(listener, Duration::ZERO, &ready) {
             Wake::Timeout => {}
             other => return other,
         }
         let now = monotonic_ns();
         if now >= spin_until {
-            return wait_for_event(listener, Duration::from_nanos(end.saturating_sub(now)));
+            return wait_for_event(
+                listener,
+                Duration::from_nanos(end.saturating_sub(now)),
+                &ready,
+            );
         }
         std::hint::spin_loop();
     }
-}
-
-/// Drains every pending notification of `listener` without blocking.
-pub fn drain(listener: &Listener<ipc::Service>) {
-    let _ = listener.try_wait(|_| {});
 }
 
 /// Removes what dead afsmc processes left (nodes, their ports and segments); returns how

@@ -385,7 +385,6 @@ impl PlantPort {
         stop: &AtomicBool,
     ) -> Result<Take, IpcError> {
         loop {
-            iox::drain(&self.control_listener);
             if let Some((input, received_ns)) = self.scan(seq)? {
                 if received_ns > deadline_ns && deadline_ns > 0 {
                     // It came, but after the deadline: the tick is missed.
@@ -402,9 +401,11 @@ impl PlantPort {
             if now >= deadline_ns {
                 return Ok(Take::Missed);
             }
+            let control = &self.control;
             if let iox::Wake::Interrupted = iox::wait_for_event(
                 &self.control_listener,
                 Duration::from_nanos(deadline_ns - now),
+                || control.has_samples().unwrap_or(false),
             ) {
                 if stop.load(Ordering::Relaxed) {
                     return Ok(Take::Interrupted);

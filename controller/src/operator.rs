@@ -459,11 +459,10 @@ fn serve(
         // A sender waits for its tick: look again soon. Else sleep until a client wakes us
         // (or now and then: the stop flag, and scheduled changes' events, which may wait).
         if in_flight.iter().any(|f| f.request.is_some()) {
-            let _ = iox::wait_for_event(&wake_listener, Duration::from_micros(200));
+            let _ = iox::wait_for_event(&wake_listener, Duration::from_micros(200), || false);
         } else {
-            let _ = iox::wait_for_event(&wake_listener, Duration::from_millis(100));
+            let _ = iox::wait_for_event(&wake_listener, Duration::from_millis(100), || false);
         }
-        iox::drain(&wake_listener);
     }
     Ok(())
 }

@@ -189,7 +189,6 @@ fn ping(instance: &str, seconds: f64) -> Bare {
         iox::send(&state, sample, &names.state).expect("send the state");
         state_notifier.notify().expect("notify the state event");
         let received = loop {
-            iox::drain(&control_listener);
             let mut answered = false;
             while let Some(s) = control.receive().expect("receive a control") {
                 answered |= s.epoch == epoch && s.seq == seq;
@@ -197,7 +196,10 @@ fn ping(instance: &str, seconds: f64) -> Bare {
             if answered {
                 break iox::monotonic_ns();
             }
-            if iox::wait_for_event(&control_listener, Duration::from_secs(2)) == Wake::Timeout {
+            let ready = || control.has_samples().unwrap_or(false);
+            if iox::wait_for_event(&control_listener, Duration::from_secs(2), ready)
+                == Wake::Timeout
+            {
                 panic!("the pong child did not answer seq {seq} within 2 s");
             }
         };
@@ -256,13 +258,13 @@ fn pong(instance: &str) {
 
     let mut last_seen = Instant::now();
     loop {
-        if iox::wait_for_event(&state_listener, Duration::from_secs(1)) == Wake::Timeout
+        let ready = || state.has_samples().unwrap_or(false);
+        if iox::wait_for_event(&state_listener, Duration::from_secs(1), ready) == Wake::Timeout
             && last_seen.elapsed() > Duration::from_secs(30)
         {
             eprintln!("pong: no state for 30 s, the parent is gone; exiting");
             return;
         }
-        iox::drain(&state_listener);
         while let Some(sample) = state.receive().expect("receive a state") {
             let s = *sample;
             drop(sample);

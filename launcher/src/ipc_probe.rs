@@ -236,7 +236,6 @@ fn take(
     deadline_ns: u64,
 ) -> Result<Option<u64>, IpcError> {
     loop {
-        iox::drain(listener);
         while let Some(input) = iox::receive(control, &names.control)? {
             let received_ns = iox::monotonic_ns();
             if input.seq == seq {
@@ -248,7 +247,14 @@ fn take(
         if now >= deadline_ns {
             return Ok(None);
         }
-        if wait_for(listener, Duration::from_nanos(deadline_ns - now), None) == Wake::Interrupted {
+        let ready = || control.has_samples().unwrap_or(false);
+        if wait_for(
+            listener,
+            Duration::from_nanos(deadline_ns - now),
+            None,
+            ready,
+        ) == Wake::Interrupted
+        {
             return Ok(None);
         }
     }
@@ -258,10 +264,11 @@ fn wait_for(
     listener: &iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
     timeout: Duration,
     spin: Option<(u64, u64)>,
+    ready: impl Fn() -> bool,
 ) -> Wake {
     match spin {
-        Some((from, until)) => iox::wait_for_event_spinning(listener, timeout, from, until),
-        None => iox::wait_for_event(listener, timeout),
+        Some((from, until)) => iox::wait_for_event_spinning(listener, timeout, from, until, ready),
+        None => iox::wait_for_event(listener, timeout, ready),
     }
 }
 
@@ -288,8 +295,9 @@ fn echo(config: &Config, instance: &str, stop: &AtomicBool) -> Result<(), IpcErr
             let expected = p + period;
             (expected.saturating_sub(spin_ns), expected + spin_ns)
         });
-        let _ = wait_for(&state_listener, timeout, spin);
-        iox::drain(&state_listener);
+        let _ = wait_for(&state_listener, timeout, spin, || {
+            state.has_samples().unwrap_or(false)
+        });
         let mut newest = None;
         while let Some(s) = iox::receive(&state, &names.state)? {
             newest = Some(s);
