@@ -93,7 +93,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
 
     // The bare-IPC probe ran beside the loop, on the plant's grid, half a period off it;
     // every exchange is answered in time or missed, and each answered one is timed.
-    assert_eq!(soak["soak_schema"], "afsmc-soak/2");
+    assert_eq!(soak["soak_schema"], "afsmc-soak/3");
     let ipc = &soak["ipc_probe"];
     assert_eq!(ipc["mode"], "interleaved", "{ipc}");
     assert!(ipc["failure"].is_null(), "{ipc}");
@@ -128,8 +128,24 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         assert_eq!(last - first + 1, n, "a run of consecutive ticks: {e}");
         assert!(u(&e["skipped"]) <= n, "{e}");
     }
+    // Each of our misses kept is told by one leg of the round trip; the controller shares
+    // the plant's CPU here, so there is no second timer probe.
+    let by = &m["ours_by_leg"];
+    let legs: u64 = [
+        "plant_skipped",
+        "controller_woke_late",
+        "control_reached_the_plant_late",
+        "unanswered",
+        "rejected",
+    ]
+    .iter()
+    .map(|k| u(&by[*k]))
+    .sum();
+    assert_eq!(legs, ours - u(&m["not_classed"]), "{m}");
+    assert!(m["controller_cpu_probe_stalls"].is_null(), "{m}");
     // The injected stall is the plant's own, invisible to the timer probe: unless the
-    // machine stalled at the same moment, its skipped ticks are ours, the largest run.
+    // machine stalled at the same moment, its skipped ticks are ours, the largest run,
+    // and told as ticks the plant skipped.
     if platform == 0 {
         let e = &largest[0];
         assert!(
@@ -137,6 +153,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
                 && u(&e["last_tick"]) >= STALL_TICK + STALL_MS - 1,
             "the stall's misses are ours: {m}"
         );
+        assert!(u(&by["plant_skipped"]) >= STALL_MS - 1, "{m}");
     }
     // The verdict's misses check counts ours only.
     let check = soak["verdict"]
@@ -182,4 +199,53 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
         1
     );
     assert_eq!(soak["per_minute_max_probe_us"].as_array().unwrap().len(), 1);
+}
+
+/// A controller on a CPU of its own gets a timer probe of its own: its stalls are
+/// counted, and every miss is still classed once. Needs a second CPU.
+#[test]
+fn a_controller_on_its_own_cpu_has_its_own_timer_probe() {
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) < 2 {
+        eprintln!("one CPU: no CPU of its own for the controller; nothing to check");
+        return;
+    }
+    let dir = scratch("soak-own-cpu");
+    let inst = instance("soak-own-cpu");
+    let cfg = config_file(&dir, "[realtime]\ncontroller-cpu = 1\n");
+    let out = dir.join("soak");
+    let out_s = out.display().to_string();
+    let (status, text) = run_afsmc(
+        &[
+            "soak",
+            "--duration",
+            "2s",
+            "--config",
+            &cfg,
+            "--instance",
+            &inst,
+            "--out",
+            &out_s,
+        ],
+        &inst,
+        BOUND,
+    );
+    assert!(matches!(status.code(), Some(0 | 1)), "{status}\n{text}");
+    assert_nothing_left(&inst);
+    let soak: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
+    let m = &soak["misses"];
+    assert!(
+        m["controller_cpu_probe_stalls"].as_u64().is_some(),
+        "the second probe ran: {m}"
+    );
+    assert_eq!(
+        u(&m["ours"]) + u(&m["platform"]),
+        u(&soak["timing"]["deadline_misses"]),
+        "{m}"
+    );
+    let markdown = std::fs::read_to_string(out.join("soak.md")).unwrap();
+    assert!(
+        markdown.contains("the one on the controller's CPU"),
+        "{markdown}"
+    );
 }

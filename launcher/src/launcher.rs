@@ -325,6 +325,9 @@ pub struct LaunchOutcome {
     pub loop_timing: LoopTiming,
     /// The timer probe's, in realtime.
     pub probe: Option<Probe>,
+    /// A second timer probe's, on the controller's own CPU (`realtime.controller-cpu`),
+    /// when the controller has one: stalls there are the platform's too.
+    pub controller_cpu_probe: Option<Probe>,
     /// The bare-IPC probe's, when asked for ([`LaunchOptions::ipc_probe`]), in realtime.
     pub ipc_probe: Option<crate::ipc_probe::IpcProbe>,
     pub faults: Faults,
@@ -1034,6 +1037,17 @@ pub fn run_two_process(
         );
         std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
     });
+    let rt = &config.realtime;
+    let own_cpu = rt.pin_cpu && rt.controller_cpu.is_some_and(|c| c != rt.cpu);
+    let controller_cpu_probe = (realtime && own_cpu).then(|| {
+        let (stop, rt, period, stall) = (
+            std::sync::Arc::clone(&probe_stop),
+            config.realtime.for_controller(),
+            config.timing.period_ns,
+            config.timing.control_deadline_ns,
+        );
+        std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
+    });
     // The bare-IPC probe (a soak's): it also finds the plant's tick grid, which the
     // attribution of misses needs.
     let ipc_probe = (realtime && options.ipc_probe).then(|| {
@@ -1264,6 +1278,7 @@ pub fn run_two_process(
 
     probe_stop.store(true, Ordering::Relaxed);
     let probe = probe.and_then(|t| t.join().ok());
+    let controller_cpu_probe = controller_cpu_probe.and_then(|t| t.join().ok());
     let ipc_probe = ipc_probe.and_then(|t| t.join().ok());
     for t in load {
         let _ = t.join();
@@ -1345,6 +1360,7 @@ pub fn run_two_process(
         timing,
         loop_timing,
         probe,
+        controller_cpu_probe,
         ipc_probe,
         faults,
         fallen_at,

@@ -186,6 +186,9 @@ pub struct MissEpisode {
 /// Where our misses lost their time: the leg of the round trip that overran.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct OursByLeg {
+    /// The plant skipped the tick: it woke only after the next tick's deadline (an overrun,
+    /// docs/wire.md §5.4), so no state was published for it.
+    pub plant_skipped: u64,
     /// The controller woke after the deadline had passed (state age + law ≥ the control
     /// deadline): it was not run in time after the state's notification.
     pub controller_woke_late: u64,
@@ -204,6 +207,7 @@ impl OursByLeg {
         let mut by = Self::default();
         for m in ours {
             match m.controller {
+                _ if m.skipped => by.plant_skipped += 1,
                 None => by.unanswered += 1,
                 Some(c) if c.rejected => by.rejected += 1,
                 Some(c) if c.state_age_ns + c.compute_ns >= deadline_ns => {
@@ -231,6 +235,9 @@ pub struct MissAttribution {
     pub window_periods: u64,
     /// Stalls the timer probe saw (beyond the threshold).
     pub probe_stalls: u64,
+    /// Stalls the second timer probe saw on the controller's own CPU, when the controller
+    /// has one (`realtime.controller-cpu`); `None` when it shares the plant's.
+    pub controller_cpu_probe_stalls: Option<u64>,
     /// Whether the plant's tick grid was found; without it every miss is counted ours.
     pub grid_found: bool,
     /// Misses beyond the [`crate::timing::MAX_MISSES`] kept: not classed, counted ours.
@@ -398,7 +405,15 @@ impl SoakReport {
         let grid = outcome.ipc_probe.as_ref().and_then(|p| p.grid);
         let stalls: &[(u64, u64)] = outcome.probe.as_ref().map_or(&[], |p| &p.stalls);
         let window_periods = 1;
-        let classed = platform_stalls(&lt.misses, grid, stalls, period, window_periods);
+        let mut classed = platform_stalls(&lt.misses, grid, stalls, period, window_periods);
+        // A controller on a CPU of its own has a timer probe there too: a stall of either
+        // CPU makes the miss the platform's.
+        if let Some(p) = &outcome.controller_cpu_probe {
+            let there = platform_stalls(&lt.misses, grid, &p.stalls, period, window_periods);
+            for (c, t) in classed.iter_mut().zip(there) {
+                *c |= t;
+            }
+        }
         let platform = classed.iter().filter(|&&p| p).count() as u64;
         let ours_kept: Vec<Miss> = lt
             .misses
@@ -419,6 +434,10 @@ impl SoakReport {
                 .probe
                 .as_ref()
                 .map_or(0, |p| p.stalls.len() as u64 + p.stalls_not_kept),
+            controller_cpu_probe_stalls: outcome
+                .controller_cpu_probe
+                .as_ref()
+                .map(|p| p.stalls.len() as u64 + p.stalls_not_kept),
             grid_found: grid.is_some(),
             not_classed: t.deadline_misses.saturating_sub(lt.misses.len() as u64),
             ours_by_leg: OursByLeg::of(&ours_kept, config.timing.control_deadline_ns),
@@ -637,7 +656,7 @@ impl SoakReport {
         let m = &self.misses;
         let _ = writeln!(
             s,
-            "\n## Misses attributed\n\nOf {} deadline misses, {} are platform stalls and {} are ours. A miss at tick k is a platform stall when the timer probe, on the plant's CPU with its policy, woke more than {:.0} µs (the control deadline) late at a moment within tick k's period widened by {} period on each side; otherwise it is ours.{}{} The budget is judged on ours. The timer probe saw {} such stalls.",
+            "\n## Misses attributed\n\nOf {} deadline misses, {} are platform stalls and {} are ours. A miss at tick k is a platform stall when the timer probe, on the plant's CPU with its policy (and a second one on the controller's CPU when the controller has its own), woke more than {:.0} µs (the control deadline) late at a moment within tick k's period widened by {} period on each side; otherwise it is ours.{}{} The budget is judged on ours. The timer probe saw {} such stalls{}.",
             m.total,
             m.platform,
             m.ours,
@@ -645,14 +664,15 @@ impl SoakReport {
             m.window_periods,
             if m.grid_found { "" } else { " The plant's tick grid was not found, so every miss is counted ours." },
             if m.not_classed > 0 { format!(" {} misses beyond those kept could not be classed and are counted ours.", m.not_classed) } else { String::new() },
-            m.probe_stalls
+            m.probe_stalls,
+            m.controller_cpu_probe_stalls.map_or_else(String::new, |n| format!(", the one on the controller's CPU {n}"))
         );
         if m.ours > 0 {
             let b = &m.ours_by_leg;
             let _ = writeln!(
                 s,
-                "\nWhere our misses lost their time (from the controller's row of each missed tick): the controller woke after the deadline had passed in {}; it answered within the deadline but the plant had not taken the control by then in {}; it has no row for the tick (it never saw that state) in {}; it rejected the state in {}.",
-                b.controller_woke_late, b.control_reached_the_plant_late, b.unanswered, b.rejected
+                "\nWhere our misses lost their time (from the plant's row and the controller's row of each missed tick): the plant skipped the tick (it woke only after the next tick's deadline) in {}; the controller woke after the control deadline had passed in {}; it answered within the deadline but the plant had not taken the control by then in {}; it has no row for the tick (it never saw that state) in {}; it rejected the state in {}.",
+                b.plant_skipped, b.controller_woke_late, b.control_reached_the_plant_late, b.unanswered, b.rejected
             );
         }
         if !m.largest_ours.is_empty() {
@@ -731,15 +751,17 @@ mod tests {
                 rejected,
             })
         };
-        let mut ours: Vec<Miss> = (0..5).map(miss).collect();
+        let mut ours: Vec<Miss> = (0..6).map(miss).collect();
         ours[0].controller = side(799, false); // 799 + 2 µs ≥ 800 µs
         ours[1].controller = side(900, false);
         ours[2].controller = side(30, false);
         ours[3].controller = side(30, true);
+        ours[5].skipped = true;
         let by = OursByLeg::of(&ours, 800_000);
         assert_eq!(
             by,
             OursByLeg {
+                plant_skipped: 1,
                 controller_woke_late: 2,
                 control_reached_the_plant_late: 1,
                 unanswered: 1,
@@ -747,7 +769,7 @@ mod tests {
             }
         );
         let e = largest_episodes(&ours, 1);
-        assert_eq!((e[0].ticks, e[0].answered), (5, 4));
+        assert_eq!((e[0].ticks, e[0].answered), (6, 4));
         assert_eq!(e[0].max_state_age_us, Some(900.0));
         // A rejected state ran no law: its compute is not the law's.
         assert_eq!(e[0].max_compute_us, Some(2.0));
