@@ -17,40 +17,39 @@ fn u(v: &serde_json::Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
 }
 
-#[test]
-fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
-    let dir = scratch("soak");
-    let inst = instance("soak");
-    let cfg = config_file(
-        &dir,
-        &format!("[faults]\nstall-plant-at-tick = {STALL_TICK}\nstall-plant-ms = {STALL_MS}\n"),
-    );
+/// Runs `afsmc soak` with `config` and `args` on an instance of its own, checks that it
+/// ended with a verdict (exit 0 or 1) and left nothing, and returns its exit status,
+/// soak.json and soak.md.
+fn soak(
+    name: &str,
+    config: &str,
+    args: &[&str],
+) -> (std::process::ExitStatus, serde_json::Value, String) {
+    let dir = scratch(name);
+    let inst = instance(name);
+    let cfg = config_file(&dir, config);
     let out = dir.join("soak");
     let out_s = out.display().to_string();
-    let (status, text) = run_afsmc(
-        &[
-            "soak",
-            "--duration",
-            "3s",
-            "--load",
-            "1",
-            "--config",
-            &cfg,
-            "--instance",
-            &inst,
-            "--out",
-            &out_s,
-        ],
-        &inst,
-        BOUND,
-    );
+    let mut argv = vec!["soak"];
+    argv.extend_from_slice(args);
+    argv.extend_from_slice(&["--config", &cfg, "--instance", &inst, "--out", &out_s]);
+    let (status, text) = run_afsmc(&argv, &inst, BOUND);
     // The verdict may pass or fail on a shared machine (exit 0 or 1); nothing else.
     assert!(matches!(status.code(), Some(0 | 1)), "{status}\n{text}");
     assert_nothing_left(&inst);
-
     let soak: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
     let markdown = std::fs::read_to_string(out.join("soak.md")).unwrap();
+    (status, soak, markdown)
+}
+
+#[test]
+fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
+    let (status, soak, markdown) = soak(
+        "soak",
+        &format!("[faults]\nstall-plant-at-tick = {STALL_TICK}\nstall-plant-ms = {STALL_MS}\n"),
+        &["--duration", "3s", "--load", "1"],
+    );
     assert!(markdown.contains("## Exceedances"), "{markdown}");
     assert_eq!(
         soak["pass"].as_bool().unwrap(),
@@ -209,30 +208,11 @@ fn a_controller_on_its_own_cpu_has_its_own_timer_probe() {
         eprintln!("one CPU: no CPU of its own for the controller; nothing to check");
         return;
     }
-    let dir = scratch("soak-own-cpu");
-    let inst = instance("soak-own-cpu");
-    let cfg = config_file(&dir, "[realtime]\ncontroller-cpu = 1\n");
-    let out = dir.join("soak");
-    let out_s = out.display().to_string();
-    let (status, text) = run_afsmc(
-        &[
-            "soak",
-            "--duration",
-            "2s",
-            "--config",
-            &cfg,
-            "--instance",
-            &inst,
-            "--out",
-            &out_s,
-        ],
-        &inst,
-        BOUND,
+    let (_, soak, markdown) = soak(
+        "soak-own-cpu",
+        "[realtime]\ncontroller-cpu = 1\n",
+        &["--duration", "2s"],
     );
-    assert!(matches!(status.code(), Some(0 | 1)), "{status}\n{text}");
-    assert_nothing_left(&inst);
-    let soak: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
     let m = &soak["misses"];
     assert!(
         m["controller_cpu_probe_stalls"].as_u64().is_some(),
@@ -243,7 +223,6 @@ fn a_controller_on_its_own_cpu_has_its_own_timer_probe() {
         u(&soak["timing"]["deadline_misses"]),
         "{m}"
     );
-    let markdown = std::fs::read_to_string(out.join("soak.md")).unwrap();
     assert!(
         markdown.contains("the one on the controller's CPU"),
         "{markdown}"

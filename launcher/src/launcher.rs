@@ -1028,26 +1028,20 @@ pub fn run_two_process(
     // The platform baseline: a timer probe on the loop's CPU with its policy, and the
     // optional busy load of a soak.
     let probe_stop = std::sync::Arc::new(AtomicBool::new(false));
-    let probe = realtime.then(|| {
-        let (stop, rt, period, stall) = (
+    let spawn_probe = |rt: afsmc_config::RealtimeConfig| {
+        let (stop, period, stall) = (
             std::sync::Arc::clone(&probe_stop),
-            config.realtime.clone(),
             config.timing.period_ns,
             config.timing.control_deadline_ns,
         );
         std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
-    });
+    };
+    let probe = realtime.then(|| spawn_probe(config.realtime.clone()));
+    // A controller on a CPU of its own gets a probe there too.
     let rt = &config.realtime;
     let own_cpu = rt.pin_cpu && rt.controller_cpu.is_some_and(|c| c != rt.cpu);
-    let controller_cpu_probe = (realtime && own_cpu).then(|| {
-        let (stop, rt, period, stall) = (
-            std::sync::Arc::clone(&probe_stop),
-            config.realtime.for_controller(),
-            config.timing.period_ns,
-            config.timing.control_deadline_ns,
-        );
-        std::thread::spawn(move || run_probe(&rt, period, stall, &stop))
-    });
+    let controller_cpu_probe =
+        (realtime && own_cpu).then(|| spawn_probe(config.realtime.for_controller()));
     // The bare-IPC probe (a soak's): it also finds the plant's tick grid, which the
     // attribution of misses needs.
     let ipc_probe = (realtime && options.ipc_probe).then(|| {

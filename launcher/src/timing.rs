@@ -417,10 +417,9 @@ mod tests {
         );
     }
 
-    #[test]
-    fn every_tick_is_counted_once() {
-        let mut t = LoopTiming::new(true, 1_000_000);
-        let row = |seq, flags, round_trip_ns| PlantTelemetry {
+    /// A plant row of epoch 1, 10 µs late, with `flags` and `round_trip_ns`.
+    fn plant_row(seq: u64, flags: u32, round_trip_ns: u64) -> PlantTelemetry {
+        PlantTelemetry {
             epoch: 1,
             seq,
             t_s: 0.0,
@@ -435,7 +434,13 @@ mod tests {
             lateness_ns: 10_000,
             flags,
             wire_version: 1,
-        };
+        }
+    }
+
+    #[test]
+    fn every_tick_is_counted_once() {
+        let mut t = LoopTiming::new(true, 1_000_000);
+        let row = plant_row;
         t.add_plant(&row(0, 0, 20_000));
         t.add_plant(&row(1, flags::DEADLINE_MISS, 0));
         t.add_plant(&row(2, flags::DEADLINE_MISS | flags::SKIPPED_TICK, 0));
@@ -455,20 +460,8 @@ mod tests {
     fn a_miss_gets_its_controller_row_whichever_comes_first() {
         let mut t = LoopTiming::new(true, 1_000_000);
         let plant = |seq| PlantTelemetry {
-            epoch: 1,
-            seq,
-            t_s: 0.0,
-            x1_rad: 0.0,
-            x2_rad_s: 0.0,
-            f: 0.0,
-            g: 0.0,
-            d: 0.0,
-            u_applied: 0.0,
             u_received: f64::NAN,
-            round_trip_ns: 0,
-            lateness_ns: 10_000,
-            flags: flags::DEADLINE_MISS,
-            wire_version: 1,
+            ..plant_row(seq, flags::DEADLINE_MISS, 0)
         };
         let controller = |seq, state_age_ns| ControllerTelemetry {
             epoch: 1,
