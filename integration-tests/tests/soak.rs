@@ -40,6 +40,12 @@ fn soak(
     let soak: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).unwrap()).unwrap();
     let markdown = std::fs::read_to_string(out.join("soak.md")).unwrap();
+    // soak.md's command line names what was measured: the configuration file as given.
+    let command = markdown
+        .lines()
+        .find(|l| l.starts_with("Command: `afsmc soak --duration "))
+        .unwrap_or_else(|| panic!("no command line in soak.md:\n{markdown}"));
+    assert!(command.contains(&format!(" --config {cfg}")), "{command}");
     (status, soak, markdown)
 }
 
@@ -92,7 +98,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
 
     // The bare-IPC probe ran beside the loop, on the plant's grid, half a period off it;
     // every exchange is answered in time or missed, and each answered one is timed.
-    assert_eq!(soak["soak_schema"], "afsmc-soak/3");
+    assert_eq!(soak["soak_schema"], "afsmc-soak/4");
     let ipc = &soak["ipc_probe"];
     assert_eq!(ipc["mode"], "interleaved", "{ipc}");
     assert!(ipc["failure"].is_null(), "{ipc}");
@@ -119,6 +125,7 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
     assert_eq!(u(&m["total"]), misses, "{m}");
     assert_eq!(ours + platform, misses, "{m}");
     assert_eq!(m["grid_found"], true, "{m}");
+    assert!(u(&m["grid_origin_ns"]) > 0, "{m}");
     let largest = m["largest_ours"].as_array().unwrap();
     let listed: u64 = largest.iter().map(|e| u(&e["ticks"])).sum();
     assert!(listed <= ours, "{m}");
@@ -142,6 +149,18 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
     .sum();
     assert_eq!(legs, ours - u(&m["not_classed"]), "{m}");
     assert!(m["controller_cpu_probe_stalls"].is_null(), "{m}");
+    // Hold-offs: shorter probe delays, told beside our misses, never reclassing one.
+    assert_eq!(m["hold_off_threshold_us"].as_f64(), Some(200.0), "{m}");
+    let beside = u(&m["ours_beside_a_hold_off"]);
+    assert!(beside <= ours - u(&m["not_classed"]), "{m}");
+    assert!(beside == 0 || u(&m["probe_hold_offs"]) > 0, "{m}");
+    for e in largest {
+        let held = &e["max_probe_held_off_us"];
+        assert!(
+            held.is_null() || held.as_f64().is_some_and(|h| h > 200.0 && h <= 800.0),
+            "a hold-off is later than 200 µs and not beyond the deadline: {e}"
+        );
+    }
     // The injected stall is the plant's own, invisible to the timer probe: unless the
     // machine stalled at the same moment, its skipped ticks are ours, the largest run,
     // and told as ticks the plant skipped.

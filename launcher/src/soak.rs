@@ -16,7 +16,7 @@ use crate::timing::{Hist, Miss};
 
 /// The version of `soak.json`'s own sections (docs/report.md). Version 2: the bare-IPC
 /// probe, the attribution of misses, and the misses check judged on our misses only.
-pub const SOAK_SCHEMA: &str = "afsmc-soak/3";
+pub const SOAK_SCHEMA: &str = "afsmc-soak/4";
 
 /// The largest of our misses listed in soak.md and soak.json.
 pub const LARGEST_LISTED: usize = 10;
@@ -181,6 +181,9 @@ pub struct MissEpisode {
     pub max_state_age_us: Option<f64>,
     /// The longest the control law took for one of them (µs).
     pub max_compute_us: Option<f64>,
+    /// The longest hold-off a timer probe saw beside one of them (µs): a wake-up later
+    /// than [`crate::timing::HOLD_OFF_NS`], within the miss's window; `None` if none.
+    pub max_probe_held_off_us: Option<f64>,
 }
 
 /// Where our misses lost their time: the leg of the round trip that overran.
@@ -240,10 +243,22 @@ pub struct MissAttribution {
     pub controller_cpu_probe_stalls: Option<u64>,
     /// Whether the plant's tick grid was found; without it every miss is counted ours.
     pub grid_found: bool,
+    /// Tick 0's deadline on the grid, CLOCK_MONOTONIC (ns): tick k is due at
+    /// origin + k·T, to find a miss in a scheduler trace of the same clock.
+    pub grid_origin_ns: Option<u64>,
     /// Misses beyond the [`crate::timing::MAX_MISSES`] kept: not classed, counted ours.
     pub not_classed: u64,
     /// Our misses kept (all but `not_classed`), by the leg that overran.
     pub ours_by_leg: OursByLeg,
+    /// A timer probe wake-up later than this is a hold-off (µs): the CPU was taken from a
+    /// thread at the loop's policy for at least so long.
+    pub hold_off_threshold_us: f64,
+    /// Hold-offs the timer probes saw (later than the hold-off threshold, not beyond the
+    /// stall threshold), on the plant's CPU and, when it has its own, the controller's.
+    pub probe_hold_offs: u64,
+    /// Of our misses kept, those with a hold-off within their window: the CPU was taken
+    /// beside them, for less than the control deadline at the probe's own moment.
+    pub ours_beside_a_hold_off: u64,
     /// The largest runs of our misses (longest first, then latest), at most
     /// [`LARGEST_LISTED`].
     pub largest_ours: Vec<MissEpisode>,
@@ -263,29 +278,49 @@ pub fn platform_stalls(
 ) -> Vec<bool> {
     misses
         .iter()
-        .map(|m| {
-            let Some(g) = grid.filter(|g| g.epoch == m.epoch) else {
-                return false;
-            };
-            let start =
-                (g.origin_ns + m.seq * period_ns).saturating_sub(window_periods * period_ns);
-            let end = g.origin_ns + (m.seq + 1 + window_periods) * period_ns;
-            // The stalls that begin before the window ends; the last of them ends last.
-            let before_end = stalls.partition_point(|&(s, _)| s < end);
-            before_end > 0 && stalls[before_end - 1].1 > start
-        })
+        .map(|m| longest_overlap(m, grid, stalls, period_ns, window_periods).is_some())
         .collect()
 }
 
+/// The longest of `intervals` (in time order, not overlapping) that overlaps the miss's
+/// window (as [`platform_stalls`] defines it), as its length in ns; `None` if none does,
+/// or if the miss is not of the grid's epoch.
+pub fn longest_overlap(
+    m: &Miss,
+    grid: Option<Grid>,
+    intervals: &[(u64, u64)],
+    period_ns: u64,
+    window_periods: u64,
+) -> Option<u64> {
+    let g = grid.filter(|g| g.epoch == m.epoch)?;
+    let start = (g.origin_ns + m.seq * period_ns).saturating_sub(window_periods * period_ns);
+    let end = g.origin_ns + (m.seq + 1 + window_periods) * period_ns;
+    // The intervals that begin before the window ends; of them, those that end after it
+    // begins are the last ones (their ends rise too).
+    let before_end = intervals.partition_point(|&(s, _)| s < end);
+    intervals[..before_end]
+        .iter()
+        .rev()
+        .take_while(|&&(_, e)| e > start)
+        .map(|&(s, e)| e - s)
+        .max()
+}
+
 /// Our misses as runs of consecutive ticks, the largest first.
-pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
+/// `hold_offs[i]` is the longest probe hold-off beside `ours[i]` (ns), if any.
+pub fn largest_episodes(
+    ours: &[Miss],
+    hold_offs: &[Option<u64>],
+    limit: usize,
+) -> Vec<MissEpisode> {
     let mut episodes: Vec<MissEpisode> = Vec::new();
     let mut last: Option<(u64, u64)> = None;
     let max = |a: Option<f64>, b: Option<f64>| match (a, b) {
         (Some(a), Some(b)) => Some(a.max(b)),
         (a, b) => a.or(b),
     };
-    for m in ours {
+    for (i, m) in ours.iter().enumerate() {
+        let held_off_us = hold_offs.get(i).copied().flatten().map(|h| h as f64 / 1e3);
         let lateness_us = m.lateness_ns as f64 / 1e3;
         let age_us = m.controller.map(|c| c.state_age_ns as f64 / 1e3);
         let compute_us = m
@@ -301,6 +336,7 @@ pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
                 e.answered += u64::from(m.controller.is_some());
                 e.max_state_age_us = max(e.max_state_age_us, age_us);
                 e.max_compute_us = max(e.max_compute_us, compute_us);
+                e.max_probe_held_off_us = max(e.max_probe_held_off_us, held_off_us);
             }
             _ => episodes.push(MissEpisode {
                 first_tick: m.seq,
@@ -311,6 +347,7 @@ pub fn largest_episodes(ours: &[Miss], limit: usize) -> Vec<MissEpisode> {
                 answered: u64::from(m.controller.is_some()),
                 max_state_age_us: age_us,
                 max_compute_us: compute_us,
+                max_probe_held_off_us: held_off_us,
             }),
         }
         last = Some((m.epoch, m.seq));
@@ -422,6 +459,21 @@ impl SoakReport {
             .filter(|(_, &p)| !p)
             .map(|(m, _)| *m)
             .collect();
+        // The longest hold-off either probe saw beside each of ours.
+        let probes = [
+            outcome.probe.as_ref(),
+            outcome.controller_cpu_probe.as_ref(),
+        ];
+        let hold_offs: Vec<Option<u64>> = ours_kept
+            .iter()
+            .map(|m| {
+                probes
+                    .iter()
+                    .flatten()
+                    .filter_map(|p| longest_overlap(m, grid, &p.hold_offs, period, window_periods))
+                    .max()
+            })
+            .collect();
         // Misses beyond those kept cannot be classed: they count as ours.
         let ours = t.deadline_misses.saturating_sub(platform);
         let misses = MissAttribution {
@@ -439,9 +491,17 @@ impl SoakReport {
                 .as_ref()
                 .map(|p| p.stalls.len() as u64 + p.stalls_not_kept),
             grid_found: grid.is_some(),
+            grid_origin_ns: grid.map(|g| g.origin_ns),
             not_classed: t.deadline_misses.saturating_sub(lt.misses.len() as u64),
             ours_by_leg: OursByLeg::of(&ours_kept, config.timing.control_deadline_ns),
-            largest_ours: largest_episodes(&ours_kept, LARGEST_LISTED),
+            hold_off_threshold_us: crate::timing::HOLD_OFF_NS as f64 / 1e3,
+            probe_hold_offs: probes
+                .iter()
+                .flatten()
+                .map(|p| p.hold_offs.len() as u64 + p.hold_offs_not_kept)
+                .sum(),
+            ours_beside_a_hold_off: hold_offs.iter().filter(|h| h.is_some()).count() as u64,
+            largest_ours: largest_episodes(&ours_kept, &hold_offs, LARGEST_LISTED),
         };
         let ours_per_million = ours as f64 * 1e6 / ticks;
         let b = &config.soak;
@@ -674,11 +734,16 @@ impl SoakReport {
                 "\nWhere our misses lost their time (from the plant's row and the controller's row of each missed tick): the plant skipped the tick (it woke only after the next tick's deadline) in {}; the controller woke after the control deadline had passed in {}; it answered within the deadline but the plant had not taken the control by then in {}; it has no row for the tick (it never saw that state) in {}; it rejected the state in {}.",
                 b.plant_skipped, b.controller_woke_late, b.control_reached_the_plant_late, b.unanswered, b.rejected
             );
+            let _ = writeln!(
+                s,
+                "\nOf our misses, {} had a timer probe held off beside them: it woke more than {:.0} µs (but not more than the deadline) late within the miss's window, so the CPU was taken from a thread at the loop's policy then, for less than the deadline at the probe's one moment per period but possibly longer at the loop's. The probes saw {} such hold-offs in the whole run.",
+                m.ours_beside_a_hold_off, m.hold_off_threshold_us, m.probe_hold_offs
+            );
         }
         if !m.largest_ours.is_empty() {
             let _ = writeln!(
                 s,
-                "\nThe largest of our misses (runs of consecutive missed ticks):\n\n| ticks | missed ticks | of them skipped | latest plant wake-up (µs) | answered by the controller | its longest wake after the state (µs) | its longest law (µs) |\n|---|---|---|---|---|---|---|"
+                "\nThe largest of our misses (runs of consecutive missed ticks):\n\n| ticks | missed ticks | of them skipped | latest plant wake-up (µs) | answered by the controller | its longest wake after the state (µs) | its longest law (µs) | longest probe hold-off beside them (µs) |\n|---|---|---|---|---|---|---|---|"
             );
             let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.1}"));
             for e in &m.largest_ours {
@@ -689,13 +754,14 @@ impl SoakReport {
                 };
                 let _ = writeln!(
                     s,
-                    "| {span} | {} | {} | {:.1} | {} | {} | {} |",
+                    "| {span} | {} | {} | {:.1} | {} | {} | {} | {} |",
                     e.ticks,
                     e.skipped,
                     e.max_lateness_us,
                     e.answered,
                     us(e.max_state_age_us),
-                    us(e.max_compute_us)
+                    us(e.max_compute_us),
+                    us(e.max_probe_held_off_us)
                 );
             }
         }
@@ -768,7 +834,7 @@ mod tests {
                 rejected: 1,
             }
         );
-        let e = largest_episodes(&ours, 1);
+        let e = largest_episodes(&ours, &[], 1);
         assert_eq!((e[0].ticks, e[0].answered), (6, 4));
         assert_eq!(e[0].max_state_age_us, Some(900.0));
         // A rejected state ran no law: its compute is not the law's.
@@ -816,17 +882,52 @@ mod tests {
     }
 
     #[test]
+    fn the_longest_hold_off_within_a_miss_window_is_found_and_none_outside_it() {
+        let grid = Some(Grid {
+            epoch: 7,
+            origin_ns: 10 * T,
+        });
+        let at = |k: u64, offset: u64| 10 * T + k * T + offset;
+        // Hold-offs of 300 µs in tick 49, 250 µs and 400 µs in ticks 50 and 51, 600 µs in 53.
+        let hold_offs = [
+            (at(49, 100_000), at(49, 400_000)),
+            (at(50, 700_000), at(50, 950_000)),
+            (at(51, 100_000), at(51, 500_000)),
+            (at(53, 0), at(53, 600_000)),
+        ];
+        let longest = |seq: u64| longest_overlap(&miss(seq), grid, &hold_offs, T, 1);
+        // Tick 50's window is ticks 49–51: 400 µs is the longest there.
+        assert_eq!(longest(50), Some(400_000));
+        // Tick 52's window (51–53) holds 400 µs and 600 µs.
+        assert_eq!(longest(52), Some(600_000));
+        // Tick 47's window (46–48) ends where tick 49's hold-off has not begun.
+        assert_eq!(longest(47), None);
+        assert_eq!(longest(55), None);
+        let ours: Vec<Miss> = [50, 51, 55].into_iter().map(miss).collect();
+        let held: Vec<Option<u64>> = ours
+            .iter()
+            .map(|m| longest_overlap(m, grid, &hold_offs, T, 1))
+            .collect();
+        let e = largest_episodes(&ours, &held, 10);
+        assert_eq!(
+            (e[0].first_tick, e[0].max_probe_held_off_us),
+            (50, Some(400.0))
+        );
+        assert_eq!((e[1].first_tick, e[1].max_probe_held_off_us), (55, None));
+    }
+
+    #[test]
     fn our_misses_are_listed_as_runs_of_ticks_longest_first() {
         let mut ours: Vec<Miss> = [5, 6, 7, 20, 40, 41].into_iter().map(miss).collect();
         ours[1].skipped = true;
-        let e = largest_episodes(&ours, 2);
+        let e = largest_episodes(&ours, &[], 2);
         assert_eq!(e.len(), 2);
         assert_eq!(
             (e[0].first_tick, e[0].last_tick, e[0].ticks, e[0].skipped),
             (5, 7, 3, 1)
         );
         assert_eq!((e[1].first_tick, e[1].ticks), (40, 2));
-        let all = largest_episodes(&ours, 10);
+        let all = largest_episodes(&ours, &[], 10);
         assert_eq!(all.iter().map(|e| e.ticks).sum::<u64>(), ours.len() as u64);
     }
 }

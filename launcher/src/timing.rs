@@ -333,6 +333,12 @@ impl LoopTiming {
 /// The stalls the timer probe keeps at most (each 16 bytes: 1 MB); beyond, they are counted.
 pub const MAX_STALLS: usize = 65_536;
 
+/// A probe wake-up later than this, but not beyond the stall threshold, is kept as a
+/// hold-off (ns): the CPU was taken from a thread at the loop's policy for at least this
+/// long, too short at the probe's own moment to make a miss the platform's, but seen
+/// beside our misses (soak.md says which).
+pub const HOLD_OFF_NS: u64 = 200_000;
+
 /// The misses the loop keeps for their attribution at most (each 80 bytes: 80 MB).
 pub const MAX_MISSES: usize = 1 << 20;
 
@@ -346,11 +352,17 @@ pub struct Probe {
     pub stalls: Vec<(u64, u64)>,
     /// Stalls beyond [`MAX_STALLS`], not kept.
     pub stalls_not_kept: u64,
+    /// Every wake-up later than [`HOLD_OFF_NS`] and not beyond the stall threshold, as
+    /// `stalls` are kept (at most [`MAX_STALLS`]).
+    pub hold_offs: Vec<(u64, u64)>,
+    /// Hold-offs beyond [`MAX_STALLS`], not kept.
+    pub hold_offs_not_kept: u64,
 }
 
 /// The timer probe: wakes at absolute deadlines k·T like the plant, on the loop's CPU and
 /// with its policy and priority, and records how late each wake-up is, until `stop`. A
-/// wake-up later than `stall_ns` (the control deadline) is kept as a stall.
+/// wake-up later than `stall_ns` (the control deadline) is kept as a stall, a shorter one
+/// later than [`HOLD_OFF_NS`] as a hold-off.
 pub fn run_probe(
     realtime: &RealtimeConfig,
     period_ns: u64,
@@ -367,6 +379,8 @@ pub fn run_probe(
         per_minute: PerMinute::default(),
         stalls: Vec::with_capacity(MAX_STALLS),
         stalls_not_kept: 0,
+        hold_offs: Vec::with_capacity(MAX_STALLS),
+        hold_offs_not_kept: 0,
     };
     let start = iox::monotonic_ns() + period_ns;
     let mut k: u64 = 0;
@@ -380,6 +394,12 @@ pub fn run_probe(
                 probe.stalls.push((deadline, deadline + late));
             } else {
                 probe.stalls_not_kept += 1;
+            }
+        } else if late > HOLD_OFF_NS {
+            if probe.hold_offs.len() < MAX_STALLS {
+                probe.hold_offs.push((deadline, deadline + late));
+            } else {
+                probe.hold_offs_not_kept += 1;
             }
         }
         probe

@@ -909,6 +909,29 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// `afsmc soak`: the realtime loop for the duration, then soak.json and soak.md.
+/// The soak's command line as soak.md states it: every option that changes what was
+/// measured (the configuration file as it was given, the load, the operator's requests),
+/// so that the line reruns the same soak.
+fn soak_command_line(args: &SoakArgs) -> String {
+    let mut command = format!("afsmc soak --duration {}", args.duration);
+    if let Some(config) = &args.config {
+        let path = config.display().to_string();
+        if path.contains(char::is_whitespace) {
+            command.push_str(&format!(" --config '{path}'"));
+        } else {
+            command.push_str(&format!(" --config {path}"));
+        }
+    }
+    command.push_str(&format!(" --load {}", args.load));
+    if args.operator_gets_per_s > 0.0 {
+        command.push_str(&format!(
+            " --operator-gets-per-s {}",
+            args.operator_gets_per_s
+        ));
+    }
+    command
+}
+
 fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let mut config = load_config(args.config.as_deref(), None)?;
     config.run.mode = Mode::Realtime;
@@ -993,17 +1016,7 @@ fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     soak_report
         .write_json(&out.join("soak.json"))
         .with_context(|| format!("cannot write {}", out.join("soak.json").display()))?;
-    let command = if args.operator_gets_per_s > 0.0 {
-        format!(
-            "afsmc soak --duration {} --load {} --operator-gets-per-s {}",
-            args.duration, args.load, args.operator_gets_per_s
-        )
-    } else {
-        format!(
-            "afsmc soak --duration {} --load {}",
-            args.duration, args.load
-        )
-    };
+    let command = soak_command_line(&args);
     let mut markdown = soak_report.markdown(&command);
     if let Some(load) = operator_load {
         markdown.push_str(&format!(
