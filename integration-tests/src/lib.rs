@@ -114,6 +114,13 @@ impl Guard {
         }
     }
 
+    /// The exit status if the process has ended, without waiting.
+    pub fn try_wait(&mut self) -> Option<ExitStatus> {
+        self.child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten())
+    }
+
     /// Sends `signal` to the process (not its group).
     pub fn signal(&self, signal: i32) {
         // SAFETY: kill(2) on our own child.

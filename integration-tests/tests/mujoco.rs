@@ -414,6 +414,18 @@ fn afsmc_tune_on_the_mujoco_plant_tunes_the_rig_and_the_profile_holds() {
     assert!(power < 1e-6, "power share above 50 Hz {power:e}");
     assert_eq!(saturated_late, 0);
 
+    // The same seed on the same plant gives the same profile, one run at a time as well
+    // as one per core (the first search ran one per core).
+    let again = instance("mjtune2");
+    let mut one_at_a_time = flags.to_vec();
+    one_at_a_time.extend_from_slice(&["--instance", &again, "--threads", "1"]);
+    let (repeated, output) = tune(&dir, "mujoco-again", &mujoco, &one_at_a_time, BOUND * 4);
+    assert_tune_left_nothing(&again, tune_runs(&output, 1));
+    assert_eq!(
+        repeated, profile,
+        "the same search on the MuJoCo plant, one run at a time"
+    );
+
     // The same search on plant-sim, the same masses (in process: what lockstep on
     // plant-sim gives bit for bit, tests/tuned.rs).
     let (sim_profile, _) = tune(&dir, "plant-sim", run_10s, &flags, BOUND);

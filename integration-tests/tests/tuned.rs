@@ -8,13 +8,15 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 use std::time::Duration;
 
 use afsmc_common::flags;
 use integration_tests::{
-    assert_nothing_left, assert_tune_left_nothing, columns, instance, report, run_afsmc, scratch,
-    telemetry_lines, tune, tune_runs,
+    assert_nothing_left, assert_tune_left_nothing, bin, columns, instance, report, run_afsmc,
+    scratch, telemetry_lines, tune, tune_runs, Guard,
 };
 
 const BOUND: Duration = Duration::from_secs(300);
@@ -219,4 +221,97 @@ fn afsmc_tune_in_lockstep_on_plant_sim_finds_the_in_process_profile_and_leaves_n
     flags.extend_from_slice(&["--mode", "inprocess"]);
     let (inprocess, _) = tune(&dir, "inprocess", base, &flags, BOUND);
     assert_eq!(first, inprocess, "lockstep on plant-sim against in process");
+}
+
+/// `afsmc tune` with `plant.kind = "external"`: the tuner starts no plant and waits for
+/// one on each instance PREFIX-1, PREFIX-2, … in turn, as a rig's side would start it.
+/// Here that side is this test, starting `plant-sim` by hand on each instance as the
+/// previous one ends. The search finds the in-process profile byte for byte, every plant
+/// ran one whole run and ended well, and nothing is left.
+#[test]
+fn afsmc_tune_on_an_external_plant_waits_for_it_on_each_instance_and_finds_the_in_process_profile()
+{
+    let dir = scratch("tune-external");
+    let plant_side = "profile = \"liu\"\n[run]\nduration-s = 3.0\nmode = \"lockstep\"\n";
+    let plant_cfg = dir.join("plant.toml");
+    std::fs::write(&plant_cfg, plant_side).unwrap();
+    let base = format!("{plant_side}[plant]\nkind = \"external\"\n");
+    let common = [
+        "--scenarios",
+        "nominal",
+        "--budget",
+        "6",
+        "--seed",
+        "5",
+        "--allow-failing",
+    ];
+    let prefix = instance("tuneext");
+    let stop = AtomicBool::new(false);
+    let (profile, output, plants) = std::thread::scope(|scope| {
+        // The rig's side: a plant on the next instance whenever the last one has ended.
+        let starter = scope.spawn(|| {
+            let mut ended = Vec::new();
+            for n in 1.. {
+                let inst = format!("{prefix}-{n}");
+                let mut plant = Command::new(bin("plant-sim"));
+                plant
+                    .arg("--config")
+                    .arg(&plant_cfg)
+                    .arg("--instance")
+                    .arg(&inst)
+                    .stdout(std::fs::File::create(dir.join(format!("plant-{n}.log"))).unwrap())
+                    .stderr(std::fs::File::create(dir.join(format!("plant-{n}.err"))).unwrap());
+                let mut plant = Guard::spawn(plant, &inst);
+                loop {
+                    if let Some(status) = plant.try_wait() {
+                        ended.push(status);
+                        break;
+                    }
+                    if stop.load(Ordering::Relaxed) {
+                        // The plant waiting for a run that never comes: killed by its guard.
+                        return ended;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+            ended
+        });
+        let mut flags = common.to_vec();
+        flags.extend_from_slice(&["--instance", &prefix]);
+        let tuned = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            tune(&dir, "external", &base, &flags, BOUND)
+        }));
+        stop.store(true, Ordering::Relaxed);
+        let plants = starter.join().unwrap();
+        let (profile, output) = tuned.unwrap_or_else(|e| std::panic::resume_unwind(e));
+        (profile, output, plants)
+    });
+    assert!(
+        output.contains("plant.kind = \"external\""),
+        "the tuner names the external plant: {output}"
+    );
+    let runs = tune_runs(&output, 1);
+    assert!(runs >= 5, "{runs} runs:\n{output}");
+    assert_eq!(
+        plants.len(),
+        runs,
+        "one plant per run: {plants:?}\n{output}"
+    );
+    assert!(
+        plants.iter().all(|s| s.success()),
+        "every plant ended well: {plants:?}"
+    );
+    assert_tune_left_nothing(&prefix, runs);
+
+    let mut flags = common.to_vec();
+    flags.extend_from_slice(&["--mode", "inprocess"]);
+    let (inprocess, _) = tune(&dir, "inprocess", plant_side, &flags, BOUND);
+    // The profile keeps the file's keys, the plant's kind among them; nothing else differs.
+    let plant_kind = "[plant]\nkind = \"external\"\n\n";
+    assert!(profile.contains(plant_kind), "{profile}");
+    assert_eq!(
+        profile.replacen(plant_kind, "", 1),
+        inprocess,
+        "lockstep on an external plant against in process"
+    );
 }
