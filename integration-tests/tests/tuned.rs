@@ -232,7 +232,10 @@ fn afsmc_tune_in_lockstep_on_plant_sim_finds_the_in_process_profile_and_leaves_n
 fn afsmc_tune_on_an_external_plant_waits_for_it_on_each_instance_and_finds_the_in_process_profile()
 {
     let dir = scratch("tune-external");
-    let plant_side = "profile = \"liu\"\n[run]\nduration-s = 3.0\nmode = \"lockstep\"\n";
+    // A plant started for the next run waits for its controller: long enough for any gap
+    // between two runs on a loaded machine.
+    let plant_side = "profile = \"liu\"\n[run]\nduration-s = 3.0\nmode = \"lockstep\"\n\
+                      [timing]\nstartup-timeout-ms = 120000\n";
     let plant_cfg = dir.join("plant.toml");
     std::fs::write(&plant_cfg, plant_side).unwrap();
     let base = format!("{plant_side}[plant]\nkind = \"external\"\n");
@@ -268,7 +271,26 @@ fn afsmc_tune_on_an_external_plant_waits_for_it_on_each_instance_and_finds_the_i
                         break;
                     }
                     if stop.load(Ordering::Relaxed) {
-                        // The plant waiting for a run that never comes: killed by its guard.
+                        // The tuner has ended. The last run's plant may still be on its way
+                        // out (the run ends on its final status, before it exits): a grace
+                        // to end by itself. Then this is the plant waiting for a run that
+                        // never comes: SIGTERM, which it answers by leaving cleanly (a
+                        // SIGKILL while it opens its services could leave one half made).
+                        // A plant that had finished its run still exits 0; the spare,
+                        // stopped in its handshake, exits 128 + SIGTERM.
+                        let grace = std::time::Instant::now();
+                        while grace.elapsed() < Duration::from_secs(1) {
+                            if let Some(status) = plant.try_wait() {
+                                ended.push(status);
+                                return ended;
+                            }
+                            std::thread::sleep(Duration::from_millis(5));
+                        }
+                        plant.signal(libc::SIGTERM);
+                        let last = plant.wait(BOUND);
+                        if last.code() != Some(128 + libc::SIGTERM) {
+                            ended.push(last);
+                        }
                         return ended;
                     }
                     std::thread::sleep(Duration::from_millis(5));

@@ -256,6 +256,15 @@ pub struct MissAttribution {
     /// Hold-offs the timer probes saw (later than the hold-off threshold, not beyond the
     /// stall threshold), on the plant's CPU and, when it has its own, the controller's.
     pub probe_hold_offs: u64,
+    /// Hold-offs beyond the [`crate::timing::MAX_STALLS`] each probe keeps: counted in
+    /// `probe_hold_offs`, but not looked for beside a miss (soak.md says so).
+    #[serde(skip)]
+    pub probe_hold_offs_not_kept: u64,
+    /// Whether the hold-offs of the timer probe on the controller's own CPU are asked too:
+    /// not when the controller busy-waits (`realtime.controller-spin-us`), since its spin
+    /// holds that CPU at the probe's policy (soak.md says so).
+    #[serde(skip)]
+    pub controller_cpu_hold_offs_asked: bool,
     /// Of our misses kept, those with a hold-off within their window: the CPU was taken
     /// beside them, for less than the control deadline at the probe's own moment.
     pub ours_beside_a_hold_off: u64,
@@ -459,10 +468,14 @@ impl SoakReport {
             .filter(|(_, &p)| !p)
             .map(|(m, _)| *m)
             .collect();
-        // The longest hold-off either probe saw beside each of ours.
+        // The longest hold-off either probe saw beside each of ours. With a busy-wait the
+        // controller and the IPC probe's echo thread hold their CPU at the probe's policy
+        // for up to twice the spin: a hold-off of the probe there may be our own, so only
+        // the plant's CPU is asked then.
+        let spin = config.realtime.controller_spin_us > 0;
         let probes = [
             outcome.probe.as_ref(),
-            outcome.controller_cpu_probe.as_ref(),
+            outcome.controller_cpu_probe.as_ref().filter(|_| !spin),
         ];
         let hold_offs: Vec<Option<u64>> = ours_kept
             .iter()
@@ -500,6 +513,8 @@ impl SoakReport {
                 .flatten()
                 .map(|p| p.hold_offs.len() as u64 + p.hold_offs_not_kept)
                 .sum(),
+            probe_hold_offs_not_kept: probes.iter().flatten().map(|p| p.hold_offs_not_kept).sum(),
+            controller_cpu_hold_offs_asked: outcome.controller_cpu_probe.is_some() && !spin,
             ours_beside_a_hold_off: hold_offs.iter().filter(|h| h.is_some()).count() as u64,
             largest_ours: largest_episodes(&ours_kept, &hold_offs, LARGEST_LISTED),
         };
@@ -734,11 +749,22 @@ impl SoakReport {
                 "\nWhere our misses lost their time (from the plant's row and the controller's row of each missed tick): the plant skipped the tick (it woke only after the next tick's deadline) in {}; the controller woke after the control deadline had passed in {}; it answered within the deadline but the plant had not taken the control by then in {}; it has no row for the tick (it never saw that state) in {}; it rejected the state in {}.",
                 b.plant_skipped, b.controller_woke_late, b.control_reached_the_plant_late, b.unanswered, b.rejected
             );
-            let _ = writeln!(
-                s,
-                "\nOf our misses, {} had a timer probe held off beside them: it woke more than {:.0} µs (but not more than the deadline) late within the miss's window, so the CPU was taken from a thread at the loop's policy then, for less than the deadline at the probe's one moment per period but possibly longer at the loop's. The probes saw {} such hold-offs in the whole run.",
-                m.ours_beside_a_hold_off, m.hold_off_threshold_us, m.probe_hold_offs
-            );
+            if m.grid_found {
+                let _ = writeln!(
+                    s,
+                    "\nOf our misses, {} had a timer probe held off beside them: it woke more than {:.0} µs (but not more than the deadline) late within the miss's window, so at that moment something else held the CPU at the loop's policy (another process, the kernel, the hypervisor, or one of the loop's own threads), for less than the deadline at the probe's one moment per period but possibly longer at the loop's. The probes saw {} such hold-offs in the whole run{}{}.",
+                    m.ours_beside_a_hold_off,
+                    m.hold_off_threshold_us,
+                    m.probe_hold_offs,
+                    if m.probe_hold_offs_not_kept > 0 { format!(" ({} beyond those kept, not looked for beside a miss)", m.probe_hold_offs_not_kept) } else { String::new() },
+                    if m.controller_cpu_probe_stalls.is_some() && !m.controller_cpu_hold_offs_asked { "; the probe on the controller's CPU is not asked, since the controller's busy-wait holds that CPU at its policy" } else { "" }
+                );
+            } else {
+                let _ = writeln!(
+                    s,
+                    "\nWithout the plant's grid, the hold-offs beside our misses cannot be told."
+                );
+            }
         }
         if !m.largest_ours.is_empty() {
             let _ = writeln!(

@@ -908,7 +908,6 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `afsmc soak`: the realtime loop for the duration, then soak.json and soak.md.
 /// The soak's command line as soak.md states it: every option that changes what was
 /// measured (the configuration file as it was given, the load, the operator's requests),
 /// so that the line reruns the same soak.
@@ -932,6 +931,7 @@ fn soak_command_line(args: &SoakArgs) -> String {
     command
 }
 
+/// `afsmc soak`: the realtime loop for the duration, then soak.json and soak.md.
 fn soak(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let mut config = load_config(args.config.as_deref(), None)?;
     config.run.mode = Mode::Realtime;
