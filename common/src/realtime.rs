@@ -34,11 +34,31 @@ impl Default for RealtimeConfig {
 
 impl RealtimeConfig {
     /// The settings of the controller's loop: those of the plant, on `controller_cpu`
-    /// when one is set.
+    /// when one is set, and under SCHED_FIFO one priority below the plant's
+    /// ([`RealtimeConfig::controller_fifo_priority`]).
     pub fn for_controller(&self) -> RealtimeConfig {
         RealtimeConfig {
             cpu: self.controller_cpu.unwrap_or(self.cpu),
+            fifo_priority: self.controller_fifo_priority(),
             ..self.clone()
+        }
+    }
+
+    /// The controller's SCHED_FIFO priority: one below the plant's `fifo_priority` (0: the
+    /// normal policy, for both; at 1, both run at 1, the lowest there is).
+    ///
+    /// The plant holds the clock, so it comes first. Two threads of one SCHED_FIFO
+    /// priority on one CPU never preempt each other: at equal priorities the control the
+    /// controller publishes waits, unread, until the controller has also published its
+    /// telemetry row and gone back to wait, and that wait is counted in the round trip.
+    /// One priority lower, the plant takes the control the moment it is sent, and the
+    /// controller does what is left of its tick while the plant waits for its next
+    /// deadline. The other way round (the plant publishes the state and the controller is
+    /// woken) the plant goes on only to its wait for the control, so nothing is lost there.
+    pub fn controller_fifo_priority(&self) -> u8 {
+        match self.fifo_priority {
+            0 | 1 => self.fifo_priority,
+            p => p - 1,
         }
     }
 }
@@ -173,6 +193,29 @@ pub fn avoid_cpus(cpus: &[usize]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn under_sched_fifo_the_controller_runs_one_priority_below_the_plant_on_its_own_cpu() {
+        let plant = RealtimeConfig {
+            fifo_priority: 80,
+            controller_cpu: Some(1),
+            controller_spin_us: 100,
+            ..RealtimeConfig::default()
+        };
+        let controller = plant.for_controller();
+        assert_eq!(controller.fifo_priority, 79);
+        assert_eq!(controller.cpu, 1);
+        assert_eq!(controller.controller_spin_us, 100);
+        // The normal policy stays the normal policy; 1 is the lowest SCHED_FIFO priority.
+        for (plant_priority, controller_priority) in [(0, 0), (1, 1), (2, 1), (99, 98)] {
+            let config = RealtimeConfig {
+                fifo_priority: plant_priority,
+                ..RealtimeConfig::default()
+            };
+            assert_eq!(config.controller_fifo_priority(), controller_priority);
+            assert_eq!(config.for_controller().cpu, 0);
+        }
+    }
 
     fn has(set: &libc::cpu_set_t, cpu: usize) -> bool {
         // SAFETY: CPU_ISSET reads within the set (cpu < CPU_SETSIZE).

@@ -98,7 +98,14 @@ fn a_soak_accounts_for_every_tick_and_shows_an_injected_stall_at_its_tick() {
 
     // The bare-IPC probe ran beside the loop, on the plant's grid, half a period off it;
     // every exchange is answered in time or missed, and each answered one is timed.
-    assert_eq!(soak["soak_schema"], "afsmc-soak/4");
+    assert_eq!(soak["soak_schema"], "afsmc-soak/5");
+    // The test's set-up runs the normal policy: no priority for either process.
+    let env = &soak["environment"];
+    assert_eq!(
+        (u(&env["priority"]), u(&env["controller_priority"])),
+        (0, 0),
+        "{env}"
+    );
     let ipc = &soak["ipc_probe"];
     assert_eq!(ipc["mode"], "interleaved", "{ipc}");
     assert!(ipc["failure"].is_null(), "{ipc}");

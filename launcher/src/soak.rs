@@ -16,7 +16,7 @@ use crate::timing::{Hist, Miss};
 
 /// The version of `soak.json`'s own sections (docs/report.md). Version 2: the bare-IPC
 /// probe, the attribution of misses, and the misses check judged on our misses only.
-pub const SOAK_SCHEMA: &str = "afsmc-soak/4";
+pub const SOAK_SCHEMA: &str = "afsmc-soak/5";
 
 /// The largest of our misses listed in soak.md and soak.json.
 pub const LARGEST_LISTED: usize = 10;
@@ -31,7 +31,10 @@ pub struct Environment {
     pub preemption: String,
     pub governor: String,
     pub scheduling: String,
+    /// The plant's SCHED_FIFO priority (with the timer probe and the IPC probe's ping).
     pub priority: u8,
+    /// The controller's (with the IPC probe's echo): one below the plant's under SCHED_FIFO.
+    pub controller_priority: u8,
     pub affinity: String,
     /// realtime.controller-spin-us (0: the controller blocks until the state comes).
     pub controller_spin_us: u64,
@@ -94,6 +97,7 @@ impl Environment {
                 "SCHED_OTHER (normal)".into()
             },
             priority: rt.fifo_priority,
+            controller_priority: rt.controller_fifo_priority(),
             affinity: match (rt.pin_cpu, rt.controller_cpu) {
                 (true, Some(c)) if c != rt.cpu => format!(
                     "the plant, the timer probe and the IPC probe's ping on CPU {}; the \
@@ -628,7 +632,16 @@ impl SoakReport {
             ("CPU governor", e.governor.clone()),
             (
                 "scheduling",
-                format!("{}, priority {}", e.scheduling, e.priority),
+                if e.priority > 0 {
+                    format!(
+                        "{}, priority {} (the plant, the IPC probe's ping, the timer probe \
+                         on the plant's CPU); {} (the controller, the IPC probe's echo, the \
+                         timer probe on the controller's own CPU if it has one)",
+                        e.scheduling, e.priority, e.controller_priority
+                    )
+                } else {
+                    e.scheduling.clone()
+                },
             ),
             ("affinity", e.affinity.clone()),
             (
