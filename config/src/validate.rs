@@ -200,6 +200,12 @@ impl Config {
             &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
         );
         check(
+            positive(re.model_bandwidth_rad_s) && re.model_bandwidth_rad_s < tick_rate_hz,
+            "controller.rate-estimate.model-bandwidth-rad-s",
+            re.model_bandwidth_rad_s.to_string(),
+            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
+        );
+        check(
             self.plant.sensor.rate_measured || re.kind != RateEstimatorKind::Measured,
             "controller.rate-estimate.kind",
             "\"measured\"".into(),

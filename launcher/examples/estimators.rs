@@ -59,13 +59,20 @@ fn describe(e: &RateEstimateConfig) -> String {
         RateEstimatorKind::Linear => {
             format!("linear, ω = {} rad/s{angle}", e.linear_bandwidth_rad_s)
         }
+        RateEstimatorKind::Model => {
+            format!("model, ω = {} rad/s{angle}", e.model_bandwidth_rad_s)
+        }
     }
 }
 
 fn estimators() -> Vec<RateEstimateConfig> {
     let d = RateEstimateConfig::default();
     let mut list = Vec::new();
-    for kind in [RateEstimatorKind::Levant, RateEstimatorKind::Linear] {
+    for kind in [
+        RateEstimatorKind::Levant,
+        RateEstimatorKind::Linear,
+        RateEstimatorKind::Model,
+    ] {
         for use_estimated_angle in [false, true] {
             list.push(RateEstimateConfig {
                 kind,
@@ -139,6 +146,14 @@ fn main() -> anyhow::Result<()> {
             list.push(RateEstimateConfig {
                 kind: RateEstimatorKind::Linear,
                 linear_bandwidth_rad_s: w,
+                use_estimated_angle,
+                ..d
+            });
+        }
+        for w in [10.0, 20.0, 30.0, 60.0, 100.0, 150.0, 300.0] {
+            list.push(RateEstimateConfig {
+                kind: RateEstimatorKind::Model,
+                model_bandwidth_rad_s: w,
                 use_estimated_angle,
                 ..d
             });

@@ -1,6 +1,8 @@
 //! The rate x2 estimated from the measured angle alone, for a plant that measures no rate
 //! (an encoder on the pole's axis): Levant's robust exact differentiator (the sliding-mode
-//! family) or a linear second-order observer. Pure, allocation-free, one step per
+//! family), a linear second-order observer, or the same observer driven by the law's own
+//! model of the plant (f̂ + ĝ·u, the acceleration the law expects of the command it
+//! sent), so that it need not lag to filter. Pure, allocation-free, one step per
 //! answered sample; the controller's half of the tick ([`crate::ControlTick`]) runs it,
 //! so the daemon and the in-process loop estimate alike.
 
@@ -17,6 +19,8 @@ pub enum RateEstimatorKind {
     Levant,
     /// A linear observer of the angle: a double integrator with both poles at −bandwidth.
     Linear,
+    /// The linear observer driven by the law's model: x̂2' = f̂ + ĝ·u + ω²·(y − x̂1).
+    Model,
 }
 
 impl RateEstimatorKind {
@@ -25,6 +29,7 @@ impl RateEstimatorKind {
             RateEstimatorKind::Measured => "measured",
             RateEstimatorKind::Levant => "levant",
             RateEstimatorKind::Linear => "linear",
+            RateEstimatorKind::Model => "model",
         }
     }
 }
@@ -40,6 +45,8 @@ pub struct RateEstimateConfig {
     pub levant_order: u32,
     /// Linear: the observer's bandwidth ω (rad/s), both poles at −ω.
     pub linear_bandwidth_rad_s: f64,
+    /// Model: the model-driven observer's bandwidth ω (rad/s), both poles at −ω.
+    pub model_bandwidth_rad_s: f64,
     /// The law is also given the estimator's angle (its filtered x1) instead of the
     /// measured one.
     pub use_estimated_angle: bool,
@@ -52,6 +59,7 @@ impl Default for RateEstimateConfig {
             levant_lipschitz: 20.0,
             levant_order: 2,
             linear_bandwidth_rad_s: 150.0,
+            model_bandwidth_rad_s: 60.0,
             use_estimated_angle: false,
         }
     }
@@ -71,6 +79,9 @@ pub struct RateEstimator {
     /// where they have it).
     z: [f64; 3],
     started: bool,
+    /// Model: the acceleration the law's model expects over the coming period, f̂ + ĝ·u
+    /// of the last command sent (0 until there is one, or where it is not finite).
+    acceleration: f64,
 }
 
 impl RateEstimator {
@@ -80,6 +91,7 @@ impl RateEstimator {
             period_s: period_ns as f64 / 1e9,
             z: [0.0; 3],
             started: false,
+            acceleration: 0.0,
         }
     }
 
@@ -90,6 +102,18 @@ impl RateEstimator {
     /// Forgets the state: the next angle restarts the estimate at (x1, 0).
     pub fn reset(&mut self) {
         self.started = false;
+        self.acceleration = 0.0;
+    }
+
+    /// The law's model of the plant's acceleration under the command just sent, f̂ + ĝ·u,
+    /// for the model-driven observer's next step (ignored by the other kinds). A value
+    /// that is not finite is taken as 0: the observer then runs as the linear one.
+    pub fn set_model_acceleration(&mut self, acceleration: f64) {
+        self.acceleration = if acceleration.is_finite() {
+            acceleration
+        } else {
+            0.0
+        };
     }
 
     /// The (angle, rate) the law is given for the measured angle `x1` and rate `x2`
@@ -128,6 +152,14 @@ impl RateEstimator {
                 let w = self.config.linear_bandwidth_rad_s;
                 self.z[0] = z0 + t * (z1 - 2.0 * w * sigma);
                 self.z[1] = z1 + t * (-w * w * sigma);
+            }
+            RateEstimatorKind::Model => {
+                // The same poles, with the law's expected acceleration as the input: what
+                // the model explains needs no correction, so ω can stay low (little
+                // quantisation noise passes) without the linear observer's lag.
+                let w = self.config.model_bandwidth_rad_s;
+                self.z[0] = z0 + t * (z1 - 2.0 * w * sigma);
+                self.z[1] = z1 + t * (self.acceleration - w * w * sigma);
             }
         }
         let angle = if self.config.use_estimated_angle {
@@ -180,6 +212,69 @@ mod tests {
                 kind.name()
             );
         }
+    }
+
+    /// The worst rate error after 1 s on the angle 0.1·sin(πt), quantised to 4096 counts
+    /// per revolution, with the observer's bandwidth `w`, the model-driven one given the
+    /// true acceleration times `model_gain` (0: no model).
+    fn track_model(kind: RateEstimatorKind, w: f64, model_gain: f64) -> f64 {
+        let config = RateEstimateConfig {
+            kind,
+            linear_bandwidth_rad_s: w,
+            model_bandwidth_rad_s: w,
+            ..RateEstimateConfig::default()
+        };
+        let quantum = 2.0 * std::f64::consts::PI / 4096.0;
+        let pi = std::f64::consts::PI;
+        let mut e = RateEstimator::new(config, 1_000_000);
+        let mut worst: f64 = 0.0;
+        for k in 0..5000 {
+            let t = k as f64 * 1e-3;
+            let x = 0.1 * (pi * t).sin();
+            let rate = 0.1 * pi * (pi * t).cos();
+            let (_, est) = e.observe((x / quantum).round() * quantum, f64::NAN, 1);
+            if t > 1.0 {
+                worst = worst.max((est - rate).abs());
+            }
+            // The acceleration over the coming period, as the law's model would give it.
+            let next = t + 0.5e-3;
+            e.set_model_acceleration(-model_gain * 0.1 * pi * pi * (pi * next).sin());
+        }
+        worst
+    }
+
+    #[test]
+    fn the_model_driven_observer_is_the_linear_one_without_a_model_and_lags_less_with_one() {
+        for w in [20.0, 60.0, 150.0] {
+            let linear = track_model(RateEstimatorKind::Linear, w, 1.0);
+            assert_eq!(
+                track_model(RateEstimatorKind::Model, w, 0.0),
+                linear,
+                "ω = {w}"
+            );
+            // Not finite: taken as no model.
+            let mut a = RateEstimator::new(
+                RateEstimateConfig {
+                    kind: RateEstimatorKind::Model,
+                    model_bandwidth_rad_s: w,
+                    ..RateEstimateConfig::default()
+                },
+                1_000_000,
+            );
+            let mut b = a;
+            a.set_model_acceleration(f64::NAN);
+            for k in 0..10 {
+                let y = 1e-3 * k as f64;
+                assert_eq!(a.observe(y, 0.0, 1), b.observe(y, 0.0, 1));
+            }
+        }
+        // At a low bandwidth the linear observer lags the rate; the model removes the lag,
+        // and what is left is the quantisation it filters. A model 20 % off still helps.
+        let linear = track_model(RateEstimatorKind::Linear, 20.0, 1.0);
+        let exact = track_model(RateEstimatorKind::Model, 20.0, 1.0);
+        let off = track_model(RateEstimatorKind::Model, 20.0, 0.8);
+        assert!(exact < 0.25 * linear, "model {exact}, linear {linear}");
+        assert!(off < 0.5 * linear, "model 20 % off {off}, linear {linear}");
     }
 
     #[test]

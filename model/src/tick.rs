@@ -125,6 +125,9 @@ pub struct ControlTick<C> {
     estimator: RateEstimator,
     /// The tick of the last sample the estimator took.
     estimated_k: Option<u64>,
+    /// The law's last f̂ and ĝ, for the model-driven estimator's acceleration f̂ + ĝ·u
+    /// when a command is sent that the law did not compute.
+    model: (f64, f64),
 }
 
 /// A gap in the samples longer than this restarts the rate estimate.
@@ -141,6 +144,7 @@ impl<C: Controller> ControlTick<C> {
             last_u: None,
             estimator: RateEstimator::new(RateEstimateConfig::default(), period_ns),
             estimated_k: None,
+            model: (0.0, 0.0),
         }
     }
 
@@ -172,6 +176,8 @@ impl<C: Controller> ControlTick<C> {
         if u.is_finite() {
             self.last_u = Some(u);
             self.law.note_sent(u);
+            self.estimator
+                .set_model_acceleration(self.model.0 + self.model.1 * u);
         }
     }
 
@@ -220,6 +226,12 @@ impl<C: Controller> ControlTick<C> {
         out.flags |= bits;
         if u.is_finite() {
             self.last_u = Some(u);
+        }
+        if self.estimator.kind() == RateEstimatorKind::Model {
+            // What the law's model expects of the command as sent (after the limits).
+            self.model = (out.f_hat, out.g_hat);
+            self.estimator
+                .set_model_acceleration(out.f_hat + out.g_hat * u);
         }
         out
     }
