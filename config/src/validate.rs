@@ -209,7 +209,7 @@ impl Config {
             self.plant.sensor.rate_measured || re.kind != RateEstimatorKind::Measured,
             "controller.rate-estimate.kind",
             "\"measured\"".into(),
-            "levant or linear with plant.sensor.rate-measured = false: the plant sends no \
+            "levant, linear or model with plant.sensor.rate-measured = false: the plant sends no \
              rate, the controller must estimate it from the angle",
         );
         let s = &c.smc;
