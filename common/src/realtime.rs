@@ -102,7 +102,8 @@ pub fn apply(config: &RealtimeConfig) -> Vec<String> {
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         if rc != 0 {
             refused.push(format!(
-                "cannot use SCHED_FIFO priority {} (realtime.fifo-priority): {}; running with the normal policy",
+                "cannot use SCHED_FIFO priority {} (realtime.fifo-priority, or one below it \
+                 for the controller): {}; running with the normal policy",
                 config.fifo_priority,
                 std::io::Error::last_os_error()
             ));

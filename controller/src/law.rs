@@ -346,6 +346,7 @@ impl Afsmc {
             f_hat,
             g_hat,
             h_hat,
+            g_used,
             flags: flag_bits,
         }
     }
@@ -418,6 +419,7 @@ impl Controller for Smc {
             f_hat: f,
             g_hat: g,
             h_hat: h,
+            g_used: g,
             flags: if u.is_finite() {
                 0
             } else {

@@ -118,7 +118,8 @@ impl RateEstimator {
 
     /// The (angle, rate) the law is given for the measured angle `x1` and rate `x2`
     /// (`x2` is ignored unless the kind is `measured`), `ticks` periods after the last
-    /// call (1 unless samples were lost). One call per accepted sample.
+    /// call (1 unless samples were lost: the estimator then steps once per period, on the
+    /// angle it has now). One call per accepted sample.
     pub fn observe(&mut self, x1: f64, x2: f64, ticks: u64) -> (f64, f64) {
         if self.config.kind == RateEstimatorKind::Measured {
             return (x1, x2);
@@ -127,7 +128,20 @@ impl RateEstimator {
             self.z = [x1, 0.0, 0.0];
             self.started = true;
         }
-        let t = self.period_s * ticks as f64;
+        for _ in 0..ticks.max(1) {
+            self.step(x1);
+        }
+        let angle = if self.config.use_estimated_angle {
+            self.z[0]
+        } else {
+            x1
+        };
+        (angle, self.z[1])
+    }
+
+    /// One forward-Euler step of one period on the measured angle `x1`.
+    fn step(&mut self, x1: f64) {
+        let t = self.period_s;
         let [z0, z1, z2] = self.z;
         let sigma = z0 - x1;
         match self.config.kind {
@@ -162,12 +176,6 @@ impl RateEstimator {
                 self.z[1] = z1 + t * (self.acceleration - w * w * sigma);
             }
         }
-        let angle = if self.config.use_estimated_angle {
-            self.z[0]
-        } else {
-            x1
-        };
-        (angle, self.z[1])
     }
 }
 

@@ -21,7 +21,7 @@
 //! struct Nothing;
 //! impl Controller for Nothing {
 //!     fn step(&mut self, o: &Observation) -> ControlOutput {
-//!         ControlOutput { u: 0.0, xd: 0.0, e: -o.x1, s: 0.0, f_hat: 0.0, g_hat: 0.0, h_hat: 0.0, flags: 0 }
+//!         ControlOutput { u: 0.0, xd: 0.0, e: -o.x1, s: 0.0, f_hat: 0.0, g_hat: 0.0, h_hat: 0.0, g_used: 0.0, flags: 0 }
 //!     }
 //! }
 //! let limits = StateLimits::default();

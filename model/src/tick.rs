@@ -46,6 +46,8 @@ pub struct ControlOutput {
     pub f_hat: f64,
     pub g_hat: f64,
     pub h_hat: f64,
+    /// The ĝ the command was computed with: g-min where the projection held ĝ up, else ĝ.
+    pub g_used: f64,
     /// Bits of [`afsmc_common::flags`].
     pub flags: u32,
 }
@@ -204,17 +206,26 @@ impl<C: Controller> ControlTick<C> {
         if !self.limits.accepts(x1, 0.0) {
             return None;
         }
+        if self.estimated_k == Some(k) {
+            // The same tick again (a duplicate): the estimate has taken it already.
+            return None;
+        }
         let gap = self.estimated_k.map_or(1, |last| k.saturating_sub(last));
         if gap == 0 || gap > ESTIMATOR_MAX_GAP_TICKS {
+            // Backwards (a restarted plant) or after a long gap: start again from here.
             self.estimator.reset();
         }
         self.estimated_k = Some(k);
         let (x1, x2) = self
             .estimator
             .observe(x1, x2, gap.clamp(1, ESTIMATOR_MAX_GAP_TICKS));
-        self.limits
-            .accepts(x1, x2)
-            .then_some(Observation { k, t, x1, x2 })
+        if !self.limits.accepts(x1, x2) {
+            // An estimate beyond the limits (or not finite) is not believed, nor kept to
+            // build on: the next angle restarts it.
+            self.estimator.reset();
+            return None;
+        }
+        Some(Observation { k, t, x1, x2 })
     }
 
     /// Steps the law on a validated observation; the command is then kept within the
@@ -228,10 +239,11 @@ impl<C: Controller> ControlTick<C> {
             self.last_u = Some(u);
         }
         if self.estimator.kind() == RateEstimatorKind::Model {
-            // What the law's model expects of the command as sent (after the limits).
-            self.model = (out.f_hat, out.g_hat);
+            // What the law's model expects of the command as sent (after the limits), with
+            // the ĝ it divided by (g-min where the projection held ĝ up).
+            self.model = (out.f_hat, out.g_used);
             self.estimator
-                .set_model_acceleration(out.f_hat + out.g_hat * u);
+                .set_model_acceleration(out.f_hat + out.g_used * u);
         }
         out
     }
@@ -433,4 +445,84 @@ pub fn closed_loop_with<C: Controller>(
         }
     }
     LoopEnd::Completed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A law that commands a fixed u and says its model expects acceleration f + g·u.
+    #[derive(Clone)]
+    struct Fixed {
+        u: f64,
+        f: f64,
+        g: f64,
+    }
+
+    impl Controller for Fixed {
+        fn step(&mut self, o: &Observation) -> ControlOutput {
+            ControlOutput {
+                u: self.u,
+                xd: 0.0,
+                e: -o.x1,
+                s: 0.0,
+                f_hat: self.f,
+                g_hat: self.g,
+                h_hat: 0.0,
+                g_used: self.g,
+                flags: 0,
+            }
+        }
+    }
+
+    fn tick(kind: RateEstimatorKind, f: f64) -> ControlTick<Fixed> {
+        ControlTick::new(
+            Fixed { u: 2.0, f, g: 0.5 },
+            StateLimits::default(),
+            1_000_000,
+        )
+        .with_rate_estimate(RateEstimateConfig {
+            kind,
+            ..RateEstimateConfig::default()
+        })
+    }
+
+    #[test]
+    fn the_model_observer_takes_the_laws_expected_acceleration_and_a_duplicate_moves_nothing() {
+        // A pendulum held still: the model-driven rate moves only by what the law's model
+        // expects (f + g·u = 1 + 0.5·2 = 2 rad/s² here), the linear one not at all.
+        let mut model = tick(RateEstimatorKind::Model, 1.0);
+        let mut linear = tick(RateEstimatorKind::Linear, 1.0);
+        for k in 0..3 {
+            for t in [&mut model, &mut linear] {
+                let obs = t.validate(k, 0.0, f64::NAN).expect("accepted");
+                t.step(&obs);
+            }
+        }
+        let m = model.validate(3, 0.0, f64::NAN).expect("accepted");
+        let l = linear.validate(3, 0.0, f64::NAN).expect("accepted");
+        assert_eq!(l.x2, 0.0);
+        assert!(m.x2 > 0.0, "{}", m.x2);
+        // The same tick again is not taken: the next one continues from where it was.
+        let mut again = model.clone();
+        assert!(again.validate(3, 0.0, f64::NAN).is_none());
+        assert_eq!(
+            again.validate(4, 0.0, f64::NAN),
+            model.validate(4, 0.0, f64::NAN)
+        );
+    }
+
+    #[test]
+    fn an_estimate_beyond_the_limits_is_rejected_and_the_next_angle_starts_afresh() {
+        // A model that expects an absurd acceleration drives the estimate past
+        // max-rate-rad-s: that sample is rejected, and the estimator restarts at (x1, 0).
+        let mut t = tick(RateEstimatorKind::Model, 1e9);
+        let obs = t
+            .validate(0, 0.0, f64::NAN)
+            .expect("the first sample starts at rest");
+        t.step(&obs);
+        assert!(t.validate(1, 0.0, f64::NAN).is_none());
+        let next = t.validate(2, 0.01, f64::NAN).expect("restarted");
+        assert_eq!(next.x2, 0.0);
+    }
 }
