@@ -224,6 +224,54 @@ pub struct FuzzyBasis {
     antecedents: [[u8; MAX_INPUTS]; MAX_RULES],
     /// The fast path, when the rule base has its shape (see [`GaussianGrid`]).
     grid: Option<GaussianGrid>,
+    /// One input, rule r = term r ([`EvaluationPath::OneInput`]).
+    one_input: bool,
+    /// On that path, sigmoids of one steepness a = |slope| share one `exp`.
+    shared_sigmoids: Option<SharedSigmoids>,
+}
+
+/// Sigmoid terms of one input that share one steepness a: 1/(1 + e^(−slope·(x − c))) is
+/// 1/(1 + K·E) with E = e^(a·x) for a falling term (slope = −a) and 1/(1 + K/E) for a
+/// rising one, K = e^(slope·c) fixed when the rule base is compiled: one `exp` for all of
+/// them (the paper's φ: NB and PB).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SharedSigmoids {
+    steepness: f64,
+    /// Per term: 0 not one of them, −1 falling (K·E), +1 rising (K/E).
+    direction: [i8; MAX_TERMS],
+    factor: [f64; MAX_TERMS],
+}
+
+impl SharedSigmoids {
+    /// Where two or more sigmoids of `memberships` have one steepness, with K a normal
+    /// number well away from overflow.
+    fn detect(memberships: &[Membership]) -> Option<SharedSigmoids> {
+        let mut shared = SharedSigmoids {
+            steepness: 0.0,
+            direction: [0; MAX_TERMS],
+            factor: [0.0; MAX_TERMS],
+        };
+        let mut count = 0;
+        for (t, m) in memberships.iter().enumerate() {
+            let Membership::Sigmoid { center, slope } = *m else {
+                continue;
+            };
+            let a = slope.abs();
+            if count == 0 {
+                shared.steepness = a;
+            } else if a != shared.steepness {
+                return None;
+            }
+            let exponent = slope * center;
+            if !(a > 0.0 && exponent.abs() <= 300.0) {
+                return None;
+            }
+            shared.direction[t] = if slope < 0.0 { -1 } else { 1 };
+            shared.factor[t] = exponent.exp();
+            count += 1;
+        }
+        (count >= 2).then_some(shared)
+    }
 }
 
 /// How [`FuzzyBasis::evaluate`] computes a rule base, chosen once when it is compiled.
@@ -233,6 +281,9 @@ pub enum EvaluationPath {
     /// input: two `exp` per input and a recurrence, then the outer product of the
     /// memberships (the paper's ξ, and liu's).
     GaussianGrid,
+    /// One input and one rule per term, in the terms' order (the paper's φ, and liu's):
+    /// the memberships are the rule strengths, normalised by one reciprocal of their sum.
+    OneInput,
     /// Any other rule base: each membership on its own, each rule's product from its
     /// antecedents.
     General,
@@ -363,6 +414,8 @@ impl GridAxis {
             up_ratio *= self.q;
             down_ratio *= self.q;
         }
+        // m < n ≤ MAX_TERMS: said again so that the indices below need no check.
+        let m = m.min(MID);
         let mut sum = 0.0;
         for (j, mu) in mu[..n].iter_mut().enumerate() {
             *mu = chains[MID - m + j];
@@ -396,6 +449,8 @@ impl FuzzyBasis {
             rules: 0,
             antecedents: [[0; MAX_INPUTS]; MAX_RULES],
             grid: None,
+            one_input: false,
+            shared_sigmoids: None,
         };
         for (v, input) in spec.inputs.iter().enumerate() {
             if input.terms.is_empty() || input.terms.len() > MAX_TERMS {
@@ -487,6 +542,13 @@ impl FuzzyBasis {
             }
         }
         basis.grid = basis.detect_grid();
+        basis.one_input = basis.grid.is_none()
+            && inputs == 1
+            && basis.rules == basis.terms[0]
+            && (0..basis.rules).all(|r| basis.antecedents[r][0] as usize == r);
+        if basis.one_input {
+            basis.shared_sigmoids = SharedSigmoids::detect(&basis.memberships[0][..basis.terms[0]]);
+        }
         Ok(basis)
     }
 
@@ -533,6 +595,8 @@ impl FuzzyBasis {
     pub fn path(&self) -> EvaluationPath {
         if self.grid.is_some() {
             EvaluationPath::GaussianGrid
+        } else if self.one_input {
+            EvaluationPath::OneInput
         } else {
             EvaluationPath::General
         }
@@ -569,8 +633,54 @@ impl FuzzyBasis {
                 self.evaluate_grid(grid, x, normalisation, out, 2, [5, 5])
             }
             Some(grid) => self.evaluate_grid(grid, x, normalisation, out, self.inputs, self.terms),
+            // The paper's φ: three terms.
+            None if self.one_input && self.rules == 3 => {
+                self.evaluate_one_input(x, normalisation, out, 3)
+            }
+            None if self.one_input => self.evaluate_one_input(x, normalisation, out, self.rules),
             None => self.general_used(x, normalisation, out),
         }
+    }
+
+    /// The one-input path: each term's membership is its rule's strength; one reciprocal
+    /// of the sum. `n`, the number of terms, is passed in so that a caller that knows it
+    /// as a constant gets the loops unrolled. Writes only the used entries of `out`.
+    #[inline(always)]
+    fn evaluate_one_input(
+        &self,
+        x: &[f64; MAX_INPUTS],
+        normalisation: Normalisation,
+        out: &mut Basis,
+        n: usize,
+    ) -> BasisEval {
+        let o = out.as_mut_slice();
+        let mut sum = 0.0;
+        if let Some(shared) = &self.shared_sigmoids {
+            let e = (shared.steepness * x[0]).exp();
+            for (t, (o, m)) in o[..n].iter_mut().zip(&self.memberships[0][..n]).enumerate() {
+                *o = match shared.direction[t] {
+                    -1 => 1.0 / (1.0 + shared.factor[t] * e),
+                    1 => 1.0 / (1.0 + shared.factor[t] / e),
+                    _ => m.value(x[0]),
+                };
+                sum += *o;
+            }
+        } else {
+            for (o, m) in o[..n].iter_mut().zip(&self.memberships[0][..n]) {
+                *o = m.value(x[0]);
+                sum += *o;
+            }
+        }
+        let underflow = !(sum >= SUM_UNDERFLOW);
+        let scale = match normalisation {
+            Normalisation::Offset(offset) => 1.0 / (sum + offset),
+            Normalisation::Exact if !underflow => 1.0 / sum,
+            Normalisation::Exact => return self.general_used(x, normalisation, out),
+        };
+        for o in &mut o[..n] {
+            *o *= scale;
+        }
+        BasisEval { underflow }
     }
 
     /// The fast path: memberships per input, their outer product, and one reciprocal of
@@ -982,7 +1092,9 @@ mod tests {
     #[test]
     fn the_paper_xi_takes_the_fast_path_and_other_shapes_the_general_one() {
         assert_eq!(xi().path(), EvaluationPath::GaussianGrid);
-        assert_eq!(phi(true).path(), EvaluationPath::General);
+        assert_eq!(phi(true).path(), EvaluationPath::OneInput);
+        assert_eq!(phi(false).path(), EvaluationPath::OneInput);
+        assert!(phi(true).shared_sigmoids.is_some() && phi(false).shared_sigmoids.is_some());
         // One width differs.
         let mut spec = paper_state_basis();
         spec.inputs[1].terms[2].membership = Membership::Gaussian {
@@ -1048,6 +1160,22 @@ mod tests {
         spec.rules = Rules::List(swapped);
         assert_eq!(
             FuzzyBasis::compile(&spec, 2).unwrap().path(),
+            EvaluationPath::General
+        );
+        // One input whose rules are not its terms in order: the general path.
+        let mut one = paper_switching_basis(true);
+        one.rules = Rules::List(vec![
+            vec!["ZO".into()],
+            vec!["NB".into()],
+            vec!["PB".into()],
+        ]);
+        assert_eq!(
+            FuzzyBasis::compile(&one, 1).unwrap().path(),
+            EvaluationPath::General
+        );
+        one.rules = Rules::List(vec![vec!["NB".into()], vec!["ZO".into()]]);
+        assert_eq!(
+            FuzzyBasis::compile(&one, 1).unwrap().path(),
             EvaluationPath::General
         );
         // The whole grid written out as a list, in grid order, is a grid.
@@ -1121,6 +1249,37 @@ mod tests {
         assert!(worst.0 <= 8.0 && worst.1 <= 8.0, "{worst:?}");
     }
 
+    /// The paper's φ (both PB readings) over s ∈ [−60, 60], far beyond any sliding
+    /// variable of the profiles' runs, both normalisations: each entry within
+    /// 2 ε·(2 + 5·(|s| + 3)) of the general path's (the rounding of either path's
+    /// exponent, 5·(s ± 3) or 5·s, moves e^(…) by that much), or both below 1e-300.
+    #[test]
+    fn the_one_input_path_agrees_with_the_general_one_on_the_paper_phi() {
+        let mut worst = 0.0f64;
+        for rising in [true, false] {
+            let b = phi(rising);
+            for i in -6000..=6000 {
+                let s = f64::from(i) * 0.01 + 1e-4;
+                for n in [Normalisation::Exact, Normalisation::Offset(0.001)] {
+                    let (mut fast, mut general) = (Basis::zeros(), Basis::zeros());
+                    assert_eq!(
+                        b.evaluate(&[s, 0.0], n, &mut fast),
+                        b.evaluate_general(&[s, 0.0], n, &mut general)
+                    );
+                    for r in 0..3 {
+                        let (f, g) = (fast[r], general[r]);
+                        if f.abs().max(g.abs()) < 1e-300 {
+                            continue;
+                        }
+                        let conditioning = 2.0 + 5.0 * (s.abs() + 3.0);
+                        worst = worst.max((f - g).abs() / (f64::EPSILON * conditioning * g.abs()));
+                    }
+                }
+            }
+        }
+        assert!(worst <= 2.0, "{worst} ε·(2 + 5·(|s| + 3))");
+    }
+
     proptest! {
         #[test]
         fn fast_and_general_paths_agree_on_random_grids_and_states(
@@ -1151,6 +1310,68 @@ mod tests {
             prop_assert_eq!(ef, eg);
             prop_assert!(of_top <= OF_TOP_TOL, "{} ε of the largest entry", of_top);
             prop_assert!(of_entry <= OF_ENTRY_TOL, "{} ε·(1 + |ln μ|) of the entry", of_entry);
+        }
+
+        /// The one-input path against the general one, on rule bases of 1 to 7 terms of
+        /// every shape, in any order, and states across and beyond them, with the
+        /// sigmoids' steepness shared (one `exp` for them) or not. Each entry within 2 ε
+        /// of itself (the one reciprocal instead of a division per entry), and where
+        /// sigmoids share their `exp`, within 8 ε·(2 + |slope|·(|x| + |c|)) at most over
+        /// the sigmoids: that is how far the rounding of either exponent moves e^(…).
+        #[test]
+        fn the_one_input_path_agrees_with_the_general_one(
+            shapes in prop::collection::vec((0u8..4, -5.0f64..5.0, 0.05f64..3.0), 1..=7),
+            x in -12.0f64..12.0,
+            offset in prop_oneof![Just(0.0), 0.0f64..0.01],
+            shared in any::<bool>(),
+        ) {
+            let steepness = |w: f64| if shared { 1.0 / shapes[0].2 } else { 1.0 / w };
+            let memberships: Vec<Membership> = shapes
+                .iter()
+                .enumerate()
+                .map(|(t, &(kind, c, w))| match kind {
+                    0 => Membership::Gaussian { center: c, width: w },
+                    1 => Membership::Sigmoid { center: c, slope: if t % 2 == 0 { steepness(w) } else { -steepness(w) } },
+                    2 => Membership::Triangular { left: c - w, peak: c, right: c + w },
+                    _ => Membership::Trapezoidal { left: c - 2.0 * w, left_top: c - w, right_top: c + w, right: c + 2.0 * w },
+                })
+                .collect();
+            let terms = memberships
+                .iter()
+                .enumerate()
+                .map(|(t, &membership)| Term { name: format!("T{t}"), membership })
+                .collect();
+            let names: Vec<Vec<String>> = (0..shapes.len()).map(|t| vec![format!("T{t}")]).collect();
+            let spec = BasisSpec {
+                inputs: vec![Input { name: "s".into(), terms }],
+                rules: Rules::List(names),
+            };
+            let b = FuzzyBasis::compile(&spec, 1).unwrap();
+            // Equally spaced Gaussians of one width (one Gaussian alone, say) are a grid.
+            prop_assume!(b.path() != EvaluationPath::GaussianGrid);
+            prop_assert_eq!(b.path(), EvaluationPath::OneInput);
+            let sigmoids = memberships.iter().filter(|m| matches!(m, Membership::Sigmoid { .. })).count();
+            prop_assert_eq!(b.shared_sigmoids.is_some(), shared && sigmoids >= 2);
+            let conditioning = memberships.iter().fold(2.0f64, |a, m| match *m {
+                Membership::Sigmoid { center, slope } if b.shared_sigmoids.is_some() => {
+                    a.max(2.0 + slope.abs() * (x.abs() + center.abs()))
+                }
+                _ => a,
+            });
+            let tolerance = if b.shared_sigmoids.is_some() { 8.0 * conditioning } else { 2.0 };
+            let norm = if offset > 0.0 { Normalisation::Offset(offset) } else { Normalisation::Exact };
+            let mut fast = Basis::from_element(7.0);
+            let mut general = Basis::from_element(7.0);
+            let ef = b.evaluate(&[x, 0.0], norm, &mut fast);
+            let eg = b.evaluate_general(&[x, 0.0], norm, &mut general);
+            prop_assert_eq!(ef, eg);
+            for r in 0..MAX_RULES {
+                let (f, g) = (fast[r], general[r]);
+                // Below the normal range roundings are absolute.
+                let close = (f - g).abs() <= tolerance * f64::EPSILON * g.abs()
+                    || (f - g).abs() <= tolerance * f64::EPSILON * f64::MIN_POSITIVE;
+                prop_assert!(close, "entry {}: {} against {} (tolerance {} ε)", r, f, g, tolerance);
+            }
         }
 
         #[test]

@@ -96,8 +96,15 @@ fn dot_self_over_capacity(a: &[f64; MAX_RULES], len: usize) -> f64 {
         return dot(a, a, MAX_RULES);
     }
     let mut acc = [0.0f64; 8];
-    for (k, x) in a[..len].iter().enumerate() {
-        acc[k % 8] += x * x;
+    let a = &a[..len];
+    let mut blocks = a.chunks_exact(8);
+    for x in blocks.by_ref() {
+        for l in 0..8 {
+            acc[l] += x[l] * x[l];
+        }
+    }
+    for (l, x) in blocks.remainder().iter().enumerate() {
+        acc[l] += x * x;
     }
     let mut sum = 0.0;
     sum += acc[0] + acc[4];

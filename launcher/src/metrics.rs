@@ -36,38 +36,70 @@ pub struct TrackingMetrics {
 }
 
 /// ∫₀^horizon w(t, e) dt by the trapezoid rule on the tick samples; `None` if the run is shorter.
-fn integral(s: &TrackingSamples, horizon_s: f64, w: impl Fn(f64, f64) -> f64) -> Option<f64> {
-    let last = afsmc_common::time::tick_count(horizon_s, s.period_ns) as usize;
-    if s.e.len() <= last {
-        return None;
-    }
+/// The six integrals of e over [0, 10 s] and [0, 20 s] by the trapezoid rule, in one
+/// pass (each sum still taken in the order of k, so each is what its own pass gives):
+/// (ITSE, ISE, IAE) up to 10 s and up to 20 s, each `None` for a run that is shorter.
+fn integrals(s: &TrackingSamples) -> [[Option<f64>; 3]; 2] {
     let h = s.period_ns as f64 / 1e9;
-    let value = |k: usize| w(tick_time_s(k as u64, s.period_ns), s.e[k]);
-    let mut sum = 0.0;
-    let mut previous = value(0);
-    for k in 1..=last {
-        let current = value(k);
-        sum += 0.5 * h * (previous + current);
-        previous = current;
+    let ends =
+        [10.0, 20.0].map(|horizon| afsmc_common::time::tick_count(horizon, s.period_ns) as usize);
+    let weights = |k: usize| {
+        let (t, e) = (tick_time_s(k as u64, s.period_ns), s.e[k]);
+        [t * e * e, e * e, e.abs()]
+    };
+    let mut out = [[None; 3]; 2];
+    if s.e.is_empty() {
+        return out;
     }
-    Some(sum)
+    let mut sum = [0.0; 3];
+    let mut previous = weights(0);
+    let last = ends[1].min(s.e.len() - 1);
+    for k in 1..=last {
+        let current = weights(k);
+        for w in 0..3 {
+            sum[w] += 0.5 * h * (previous[w] + current[w]);
+        }
+        previous = current;
+        for (horizon, &end) in ends.iter().enumerate() {
+            if k == end {
+                out[horizon] = sum.map(Some);
+            }
+        }
+    }
+    out
 }
 
-/// Σ_{f>50 Hz} P / Σ_{f>0} P of the Hann-windowed, mean-removed signal (docs/control-problem.md).
+/// The Hann window of `n` samples, made once per thread and length (a run's length
+/// repeats: every evaluation of the tuner).
+fn with_hann_window<R>(n: usize, f: impl FnOnce(&[f64]) -> R) -> R {
+    thread_local! {
+        static WINDOW: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    WINDOW.with(|w| {
+        let mut w = w.borrow_mut();
+        if w.len() != n {
+            w.clear();
+            w.extend((0..n).map(|i| {
+                0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos()
+            }));
+        }
+        f(&w)
+    })
+}
+
 pub fn power_share_above(signal: &[f64], sample_rate_hz: f64, cutoff_hz: f64) -> Option<f64> {
     let n = signal.len();
     if n < 4 {
         return None;
     }
     let mean = signal.iter().sum::<f64>() / n as f64;
-    let mut buffer: Vec<Complex<f64>> = signal
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            let w = 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos();
-            Complex::new((v - mean) * w, 0.0)
-        })
-        .collect();
+    let mut buffer: Vec<Complex<f64>> = with_hann_window(n, |window| {
+        signal
+            .iter()
+            .zip(window)
+            .map(|(v, w)| Complex::new((v - mean) * w, 0.0))
+            .collect()
+    });
     // One planner per thread: a run's length repeats (every evaluation of the tuner), and
     // planning it (Bluestein's algorithm for 18,001 points) costs as much as the transform.
     // The plan for a length is the same whichever planner makes it.
@@ -100,20 +132,13 @@ impl TrackingMetrics {
     /// All the tracking metrics of one run.
     pub fn compute(s: &TrackingSamples) -> Self {
         let first_after_2s = afsmc_common::time::tick_count(2.0, s.period_ns) as usize;
-        let tail = |v: &[f64]| -> Vec<f64> {
-            v.get(first_after_2s..)
-                .map(<[f64]>::to_vec)
-                .unwrap_or_default()
-        };
-        let e_tail = tail(s.e);
-        let u_tail = tail(s.u_applied);
+        let e_tail = s.e.get(first_after_2s..).unwrap_or_default();
+        let u_tail = s.u_applied.get(first_after_2s..).unwrap_or_default();
+        // Over the values that are not NaN; None if there are none.
         let fold = |v: &[f64], init: f64, f: fn(f64, f64) -> f64| -> Option<f64> {
-            let kept: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-            if kept.is_empty() {
-                None
-            } else {
-                Some(kept.into_iter().fold(init, f))
-            }
+            let mut kept = v.iter().copied().filter(|x| !x.is_nan()).peekable();
+            kept.peek()?;
+            Some(kept.fold(init, f))
         };
         let total_variation = if u_tail.len() >= 2 {
             let span = (u_tail.len() - 1) as f64 * s.period_ns as f64 / 1e9;
@@ -121,18 +146,19 @@ impl TrackingMetrics {
         } else {
             None
         };
+        let [[itse_10s, ise_10s, iae_10s], [itse_20s, ise_20s, iae_20s]] = integrals(s);
         TrackingMetrics {
-            itse_10s: integral(s, 10.0, |t, e| t * e * e),
-            itse_20s: integral(s, 20.0, |t, e| t * e * e),
-            ise_10s: integral(s, 10.0, |_, e| e * e),
-            ise_20s: integral(s, 20.0, |_, e| e * e),
-            iae_10s: integral(s, 10.0, |_, e| e.abs()),
-            iae_20s: integral(s, 20.0, |_, e| e.abs()),
-            max_abs_e_after_2s: fold(&e_tail, 0.0, |a, x| a.max(x.abs())),
+            itse_10s,
+            itse_20s,
+            ise_10s,
+            ise_20s,
+            iae_10s,
+            iae_20s,
+            max_abs_e_after_2s: fold(e_tail, 0.0, |a, x| a.max(x.abs())),
             min_g_hat: fold(s.g_hat, f64::INFINITY, f64::min),
             max_abs_u: fold(s.u, 0.0, |a, x| a.max(x.abs())),
             u_total_variation_per_s: total_variation,
-            u_power_share_above_50hz: power_share_above(&u_tail, 1e9 / s.period_ns as f64, 50.0),
+            u_power_share_above_50hz: power_share_above(u_tail, 1e9 / s.period_ns as f64, 50.0),
         }
     }
 }

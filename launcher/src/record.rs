@@ -731,17 +731,19 @@ impl Report {
 /// The metrics of docs/control-problem.md over the rows of the run's last plant epoch.
 pub fn tracking_metrics(config: &Config, rows: &[Row]) -> TrackingMetrics {
     let epoch = rows.last().map(|r| r.epoch).unwrap_or(0);
-    let rows: Vec<&Row> = rows.iter().filter(|r| r.epoch == epoch).collect();
-    let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
-    let u_applied: Vec<f64> = rows.iter().map(|r| r.u_applied).collect();
-    let u: Vec<f64> = rows
-        .iter()
-        .map(|r| r.controller.map_or(f64::NAN, |c| c.u))
-        .collect();
-    let g_hat: Vec<f64> = rows
-        .iter()
-        .map(|r| r.controller.map_or(f64::NAN, |c| c.g_hat))
-        .collect();
+    let n = rows.len();
+    let (mut e, mut u_applied, mut u, mut g_hat) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    for r in rows.iter().filter(|r| r.epoch == epoch) {
+        e.push(r.e);
+        u_applied.push(r.u_applied);
+        u.push(r.controller.map_or(f64::NAN, |c| c.u));
+        g_hat.push(r.controller.map_or(f64::NAN, |c| c.g_hat));
+    }
     TrackingMetrics::compute(&TrackingSamples {
         period_ns: config.timing.period_ns,
         e: &e,

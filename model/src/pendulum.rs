@@ -39,6 +39,12 @@ impl PendulumParams {
     /// f(x) and g(x) of eqs. (30)–(31) at angle x1 (rad) and rate x2 (rad/s).
     pub fn f_and_g(&self, x1: f64, x2: f64) -> (f64, f64) {
         let (sin, cos) = x1.sin_cos();
+        self.f_and_g_of(sin, cos, x2)
+    }
+
+    /// [`PendulumParams::f_and_g`] from sin x1 and cos x1.
+    #[inline(always)]
+    fn f_and_g_of(&self, sin: f64, cos: f64, x2: f64) -> (f64, f64) {
         let total = self.cart_mass_kg + self.pole_mass_kg;
         let s = self.half_length_m * (4.0 / 3.0 - self.pole_mass_kg * cos * cos / total);
         let f = (self.gravity_m_s2 * sin
@@ -48,6 +54,7 @@ impl PendulumParams {
         (f, g)
     }
 
+    #[cfg(test)]
     fn derivative(&self, x: &Vector2<f64>, u: f64, d: f64) -> Vector2<f64> {
         let (f, g) = self.f_and_g(x[0], x[1]);
         Vector2::new(x[1], f + g * u + d)
@@ -284,9 +291,9 @@ pub struct PendulumPlant {
     disturbance: Disturbance,
     sensor: SensorNoise,
     sensor_model: SensorConfig,
-    /// f(x) and g(x) of the current x, as the last sample computed them: the first RK4
-    /// stage of the next advance needs the same values.
-    sampled_f_and_g: Option<(f64, f64)>,
+    /// sin x1, cos x1, f(x), g(x) and d(t) of the current tick, as the last sample
+    /// computed them: the first RK4 stage of the next advance needs the same values.
+    sampled: Option<Sampled>,
 }
 
 impl PendulumPlant {
@@ -304,7 +311,7 @@ impl PendulumPlant {
                 rng: ChaCha8Rng::seed_from_u64(seed).tap_stream(2),
             },
             sensor_model: config.sensor,
-            sampled_f_and_g: None,
+            sampled: None,
         }
     }
 
@@ -318,8 +325,10 @@ impl PendulumPlant {
         let t = tick_time_s(self.k, self.period_ns);
         self.disturbance.next_tick();
         let measured = self.sensor.measure(&self.x);
-        let (f, g) = self.params.f_and_g(self.x[0], self.x[1]);
-        self.sampled_f_and_g = Some((f, g));
+        let (sin, cos) = self.x[0].sin_cos();
+        let (f, g) = self.params.f_and_g_of(sin, cos, self.x[1]);
+        let d = self.disturbance.at(t);
+        self.sampled = Some(Sampled { sin, cos, f, g, d });
         PlantSample {
             k: self.k,
             t,
@@ -335,7 +344,7 @@ impl PendulumPlant {
             state_flags: self.sensor_model.state_flags(),
             f,
             g,
-            d: self.disturbance.at(t),
+            d,
         }
     }
 
@@ -346,23 +355,71 @@ impl PendulumPlant {
         let p = &self.params;
         let d = &self.disturbance;
         let mut x = self.x;
-        // The sample's f and g are those of this x: the first stage re-uses them.
-        let mut first = self.sampled_f_and_g.take();
+        // The sample's sin x1, cos x1, f, g and d are those of this x and t0: the first
+        // stage re-uses them.
+        let mut first = self.sampled.take();
         for i in 0..self.substeps {
             let t = t0 + f64::from(i) * h;
-            let k1 = match first.take() {
-                Some((f, g)) => Vector2::new(x[1], f + g * u + d.at(t)),
-                None => p.derivative(&x, u, d.at(t)),
+            let (sin, cos, k1) = match first.take() {
+                Some(s) => (s.sin, s.cos, Vector2::new(x[1], s.f + s.g * u + s.d)),
+                None => {
+                    let (sin, cos) = x[0].sin_cos();
+                    let (f, g) = p.f_and_g_of(sin, cos, x[1]);
+                    (sin, cos, Vector2::new(x[1], f + g * u + d.at(t)))
+                }
+            };
+            // The later stages' angles are within a few mrad of x1: their sine and cosine
+            // by angle addition from x1's (one library sin_cos a step, not four).
+            let rate = |xs: Vector2<f64>, d: f64| {
+                let (sin, cos) = sin_cos_near(sin, cos, x[0], xs[0]);
+                let (f, g) = p.f_and_g_of(sin, cos, xs[1]);
+                Vector2::new(xs[1], f + g * u + d)
             };
             let d_mid = d.at(t + h / 2.0);
-            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, d_mid);
-            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, d_mid);
-            let k4 = p.derivative(&(x + k3 * h), u, d.at(t + h));
+            let k2 = rate(x + k1 * (h / 2.0), d_mid);
+            let k3 = rate(x + k2 * (h / 2.0), d_mid);
+            let k4 = rate(x + k3 * h, d.at(t + h));
             x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
         }
         self.x = x;
         self.k += 1;
     }
+}
+
+/// The largest |δ| for which [`sin_cos_near`] takes sin and cos of a + δ from those of
+/// a: 1/64 rad, a rate of 31 rad/s over half a 1 ms step.
+const NEAR_MAX_RAD: f64 = 1.0 / 64.0;
+
+/// sin and cos of `at` from sin a and cos a (`sin_a`, `cos_a`, `a`), for |at − a| ≤
+/// [`NEAR_MAX_RAD`]: by the angle-addition formulas, with sin δ and cos δ − 1 from their
+/// Taylor series to δ⁷ and δ⁸ (the remainders are below 1e-20 of them), so within an ulp
+/// or two of the library's sin and cos of `at` (tested). Farther, the library's.
+#[inline(always)]
+fn sin_cos_near(sin_a: f64, cos_a: f64, a: f64, at: f64) -> (f64, f64) {
+    let delta = at - a;
+    if !(delta.abs() <= NEAR_MAX_RAD) {
+        return at.sin_cos();
+    }
+    let d2 = delta * delta;
+    let sin_d =
+        delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))));
+    let cos_d_minus_1 = -d2
+        * 0.5
+        * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))));
+    (
+        sin_a + (sin_a * cos_d_minus_1 + cos_a * sin_d),
+        cos_a + (cos_a * cos_d_minus_1 - sin_a * sin_d),
+    )
+}
+
+/// What a sample computed of the current x that the next advance's first stage needs.
+#[derive(Clone, Copy, Debug)]
+struct Sampled {
+    sin: f64,
+    cos: f64,
+    f: f64,
+    g: f64,
+    d: f64,
 }
 
 /// Decides the u the plant integrates at each tick: the actuation delay (`timing.delay-ticks`) and the fallback for a control that is missing or not finite.
@@ -482,6 +539,73 @@ mod tests {
         assert!((coarse.x[0] - fine.x[0]).abs() < 1e-10);
         // It falls away from upright.
         assert!(coarse.x[0] > config.initial_angle_rad);
+    }
+
+    /// Angle addition against the library, over angles a pendulum has and every shift
+    /// it takes (and beyond, where the library answers): within 2 ulp of the larger of the
+    /// value and the shift for the sine, 2 ulp of 1 for the cosine.
+    #[test]
+    fn sin_cos_near_is_within_two_ulp_of_the_library() {
+        let mut worst = (0.0f64, 0.0f64);
+        for i in -400..=400 {
+            let a = f64::from(i) * (PI / 400.0) + 1e-3;
+            let (sin_a, cos_a) = a.sin_cos();
+            for j in -300..=300 {
+                let delta = f64::from(j) * (NEAR_MAX_RAD / 250.0) * 1.000_1;
+                let at = a + delta;
+                let (sin, cos) = sin_cos_near(sin_a, cos_a, a, at);
+                let (sin_lib, cos_lib) = at.sin_cos();
+                let sin_ulp =
+                    (sin - sin_lib).abs() / (f64::EPSILON * sin_lib.abs().max((at - a).abs()));
+                let cos_ulp = (cos - cos_lib).abs() / f64::EPSILON;
+                worst = (worst.0.max(sin_ulp), worst.1.max(cos_ulp));
+                assert!(
+                    sin_ulp <= 2.0 && cos_ulp <= 2.0,
+                    "a = {a}, δ = {delta}: {sin_ulp} / {cos_ulp} ulp"
+                );
+            }
+        }
+        assert!(
+            worst.0 > 0.0,
+            "some shift rounds differently from the library: {worst:?}"
+        );
+    }
+
+    /// The integrator with angle addition against the same RK4 with the library's sin and
+    /// cos at every stage, each held up by a PD law with a swinging term for 20 s: the
+    /// angle within 1e-16 rad on every tick (measured: 6.9e-18 at most; one ulp on f and
+    /// g moves a closed loop's angle by about 1.4e-17).
+    #[test]
+    fn angle_addition_keeps_the_rk4_of_the_library_to_rounding() {
+        let config = PlantSetup {
+            initial_angle_rad: 0.3,
+            ..PlantSetup::default()
+        };
+        let mut plant = PendulumPlant::new(&config, 1_000_000, 1);
+        let p = config.model;
+        let h = 1e-3;
+        let mut x = Vector2::new(0.3, 0.0);
+        let mut largest = 0.0f64;
+        for k in 0..20_000 {
+            let law =
+                |x: &Vector2<f64>| 5.0 * (k as f64 * 0.003).sin() - 100.0 * x[0] - 20.0 * x[1];
+            plant.sample();
+            plant.advance(law(&plant.x));
+            let u = law(&x);
+            let k1 = p.derivative(&x, u, 0.0);
+            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, 0.0);
+            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, 0.0);
+            let k4 = p.derivative(&(x + k3 * h), u, 0.0);
+            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            largest = largest.max((plant.x[0] - x[0]).abs());
+            assert!(
+                largest <= 1e-16,
+                "tick {k}: {} against {}",
+                plant.x[0],
+                x[0]
+            );
+        }
+        assert!(largest > 0.0, "no tick differs: the test compares nothing");
     }
 
     /// The first RK4 stage re-uses the sample's f and g: the same trajectory, bit for bit,
