@@ -364,7 +364,10 @@ class Pendulum:
 
     def f_and_g(self, x1, x2):
         """Eqs. (30)–(31)."""
-        sin, cos = math.sin(x1), math.cos(x1)
+        return self.f_and_g_of(math.sin(x1), math.cos(x1), x2)
+
+    def f_and_g_of(self, sin, cos, x2):
+        """Eqs. (30)–(31) from sin x1 and cos x1."""
         total = self.mc + self.m
         s = self.l * (4.0 / 3.0 - self.m * cos * cos / total)
         f = (self.g0 * sin - self.m * self.l * x2 * x2 * cos * sin / total) / s
@@ -394,21 +397,46 @@ class Pendulum:
 
     def advance(self, u):
         """x over [kT, (k+1)T] with u held: classical RK4 in `rk4-substeps` steps."""
-        def rate(x1, x2, t):
-            f, g = self.f_and_g(x1, x2)
+        def rate(sin, cos, x2, t):
+            f, g = self.f_and_g_of(sin, cos, x2)
             return x2, f + g * u + self.d(t)
 
         h = self.period_ns / 1e9 / self.substeps
         t0, x1, x2 = self.k * self.period_ns / 1e9, self.x1, self.x2
         for i in range(self.substeps):
             t = t0 + i * h
-            a1, b1 = rate(x1, x2, t)
-            a2, b2 = rate(x1 + a1 * (h / 2), x2 + b1 * (h / 2), t + h / 2)
-            a3, b3 = rate(x1 + a2 * (h / 2), x2 + b2 * (h / 2), t + h / 2)
-            a4, b4 = rate(x1 + a3 * h, x2 + b3 * h, t + h)
+            sin, cos = math.sin(x1), math.cos(x1)
+            # The later stages' sin and cos by angle addition from the first's, as
+            # plant-sim takes them (docs/control-problem.md): the same bits.
+            def near(at):
+                return sin_cos_near(sin, cos, x1, at)
+            a1, b1 = rate(sin, cos, x2, t)
+            s2 = x1 + a1 * (h / 2)
+            a2, b2 = rate(*near(s2), x2 + b1 * (h / 2), t + h / 2)
+            s3 = x1 + a2 * (h / 2)
+            a3, b3 = rate(*near(s3), x2 + b2 * (h / 2), t + h / 2)
+            s4 = x1 + a3 * h
+            a4, b4 = rate(*near(s4), x2 + b3 * h, t + h)
             x1 += (a1 + a2 * 2 + a3 * 2 + a4) * (h / 6)
             x2 += (b1 + b2 * 2 + b3 * 2 + b4) * (h / 6)
         self.x1, self.x2, self.k = x1, x2, self.k + 1
+
+
+NEAR_MAX_RAD = 1.0 / 64.0
+
+
+def sin_cos_near(sin_a, cos_a, a, at):
+    """sin and cos of `at` from those of `a` for |at − a| ≤ 1/64 rad, by angle addition with
+    sin δ and cos δ − 1 from their Taylor series (plant-sim's operations, in its order);
+    farther, the library's."""
+    delta = at - a
+    if not abs(delta) <= NEAR_MAX_RAD:
+        return math.sin(at), math.cos(at)
+    d2 = delta * delta
+    sin_d = delta * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
+    cos_d_minus_1 = -d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0) * (1.0 - d2 * (1.0 / 56.0))))
+    return (sin_a + (sin_a * cos_d_minus_1 + cos_a * sin_d),
+            cos_a + (cos_a * cos_d_minus_1 - sin_a * sin_d))
 
 
 class Actuation:
