@@ -35,7 +35,6 @@ pub struct TrackingMetrics {
     pub u_power_share_above_50hz: Option<f64>,
 }
 
-/// ∫₀^horizon w(t, e) dt by the trapezoid rule on the tick samples; `None` if the run is shorter.
 /// The six integrals of e over [0, 10 s] and [0, 20 s] by the trapezoid rule, in one
 /// pass (each sum still taken in the order of k, so each is what its own pass gives):
 /// (ITSE, ISE, IAE) up to 10 s and up to 20 s, each `None` for a run that is shorter.
@@ -87,6 +86,7 @@ fn with_hann_window<R>(n: usize, f: impl FnOnce(&[f64]) -> R) -> R {
     })
 }
 
+/// Σ_{f>50 Hz} P / Σ_{f>0} P of the Hann-windowed, mean-removed signal (docs/control-problem.md).
 pub fn power_share_above(signal: &[f64], sample_rate_hz: f64, cutoff_hz: f64) -> Option<f64> {
     let n = signal.len();
     if n < 4 {
@@ -259,11 +259,13 @@ impl StreamingPowerShare {
             .clone();
         let mean = self.ring.iter().sum::<f64>() / n as f64;
         self.scratch.clear();
-        for i in 0..n {
-            let v = self.ring[(self.ring_at + i) % n];
-            let w = 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos();
-            self.scratch.push(Complex::new((v - mean) * w, 0.0));
-        }
+        let (ring, at, scratch) = (&self.ring, self.ring_at, &mut self.scratch);
+        with_hann_window(n, |window| {
+            for (i, w) in window.iter().enumerate() {
+                let v = ring[(at + i) % n];
+                scratch.push(Complex::new((v - mean) * w, 0.0));
+            }
+        });
         fft.process(&mut self.scratch);
         for (m, x) in self.scratch.iter().enumerate().take(n / 2 + 1).skip(1) {
             let p = if 2 * m == n {
