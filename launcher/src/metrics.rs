@@ -1,6 +1,8 @@
 //! The tracking and chattering metrics of docs/control-problem.md, computed from the per-tick samples of a run.
 
-use rustfft::{num_complex::Complex, FftPlanner};
+use std::sync::{Arc, Mutex, PoisonError};
+
+use rustfft::{num_complex::Complex, Fft, FftPlanner};
 use serde::Serialize;
 
 use afsmc_common::time::tick_time_s;
@@ -68,22 +70,33 @@ fn integrals(s: &TrackingSamples) -> [[Option<f64>; 3]; 2] {
     out
 }
 
-/// The Hann window of `n` samples, made once per thread and length (a run's length
-/// repeats: every evaluation of the tuner).
-fn with_hann_window<R>(n: usize, f: impl FnOnce(&[f64]) -> R) -> R {
-    thread_local! {
-        static WINDOW: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+/// A Hann window and the forward FFT plan of its length.
+type SpectrumTools = (Arc<[f64]>, Arc<dyn Fft<f64>>);
+
+/// The Hann window of `n` samples and the forward FFT plan of that length, made once per
+/// process and length and shared by every thread. A run's length repeats (every run of
+/// the tuner, whose worker threads are new for every evaluation), and making them
+/// (Bluestein's algorithm for 18,001 points: tens of thousands of sin and cos) costs as
+/// much as the transform. Both are functions of the length alone: whichever thread made
+/// them, the values are the same.
+fn spectrum_tools(n: usize) -> SpectrumTools {
+    /// Lengths kept: a process meets one or two (a run's, Welch's segment).
+    const KEPT: usize = 4;
+    static CACHE: Mutex<Vec<(usize, SpectrumTools)>> = Mutex::new(Vec::new());
+    // Poisoned only by a panic while making them, which leaves the list whole.
+    let mut cache = CACHE.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some((_, tools)) = cache.iter().find(|(len, _)| *len == n) {
+        return tools.clone();
     }
-    WINDOW.with(|w| {
-        let mut w = w.borrow_mut();
-        if w.len() != n {
-            w.clear();
-            w.extend((0..n).map(|i| {
-                0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos()
-            }));
-        }
-        f(&w)
-    })
+    let window: Arc<[f64]> = (0..n)
+        .map(|i| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos())
+        .collect();
+    let fft = FftPlanner::new().plan_fft_forward(n);
+    if cache.len() >= KEPT {
+        cache.remove(0);
+    }
+    cache.push((n, (Arc::clone(&window), Arc::clone(&fft))));
+    (window, fft)
 }
 
 /// Σ_{f>50 Hz} P / Σ_{f>0} P of the Hann-windowed, mean-removed signal (docs/control-problem.md).
@@ -93,20 +106,12 @@ pub fn power_share_above(signal: &[f64], sample_rate_hz: f64, cutoff_hz: f64) ->
         return None;
     }
     let mean = signal.iter().sum::<f64>() / n as f64;
-    let mut buffer: Vec<Complex<f64>> = with_hann_window(n, |window| {
-        signal
-            .iter()
-            .zip(window)
-            .map(|(v, w)| Complex::new((v - mean) * w, 0.0))
-            .collect()
-    });
-    // One planner per thread: a run's length repeats (every evaluation of the tuner), and
-    // planning it (Bluestein's algorithm for 18,001 points) costs as much as the transform.
-    // The plan for a length is the same whichever planner makes it.
-    thread_local! {
-        static PLANNER: std::cell::RefCell<FftPlanner<f64>> = std::cell::RefCell::new(FftPlanner::new());
-    }
-    let fft = PLANNER.with(|p| p.borrow_mut().plan_fft_forward(n));
+    let (window, fft) = spectrum_tools(n);
+    let mut buffer: Vec<Complex<f64>> = signal
+        .iter()
+        .zip(window.iter())
+        .map(|(v, w)| Complex::new((v - mean) * w, 0.0))
+        .collect();
     fft.process(&mut buffer);
     let (mut above, mut total) = (0.0, 0.0);
     for (m, x) in buffer.iter().enumerate().take(n / 2 + 1).skip(1) {
@@ -188,7 +193,8 @@ pub struct StreamingPowerShare {
     above: f64,
     total: f64,
     segments: u64,
-    fft: Option<std::sync::Arc<dyn rustfft::Fft<f64>>>,
+    /// The segment's Hann window and FFT plan ([`spectrum_tools`]).
+    tools: Option<SpectrumTools>,
     scratch: Vec<Complex<f64>>,
 }
 
@@ -215,7 +221,7 @@ impl StreamingPowerShare {
             above: 0.0,
             total: 0.0,
             segments: 0,
-            fft: None,
+            tools: None,
             scratch: Vec::new(),
         }
     }
@@ -253,19 +259,13 @@ impl StreamingPowerShare {
     /// One Welch segment: the ring in time order, mean removed, Hann window, FFT.
     fn segment(&mut self) {
         let n = WELCH_SEGMENT;
-        let fft = self
-            .fft
-            .get_or_insert_with(|| FftPlanner::new().plan_fft_forward(n))
-            .clone();
+        let (window, fft) = self.tools.get_or_insert_with(|| spectrum_tools(n)).clone();
         let mean = self.ring.iter().sum::<f64>() / n as f64;
         self.scratch.clear();
-        let (ring, at, scratch) = (&self.ring, self.ring_at, &mut self.scratch);
-        with_hann_window(n, |window| {
-            for (i, w) in window.iter().enumerate() {
-                let v = ring[(at + i) % n];
-                scratch.push(Complex::new((v - mean) * w, 0.0));
-            }
-        });
+        for (i, w) in window.iter().enumerate() {
+            let v = self.ring[(self.ring_at + i) % n];
+            self.scratch.push(Complex::new((v - mean) * w, 0.0));
+        }
         fft.process(&mut self.scratch);
         for (m, x) in self.scratch.iter().enumerate().take(n / 2 + 1).skip(1) {
             let p = if 2 * m == n {
