@@ -203,9 +203,11 @@ impl Config {
                     rate_measured: false,
                 };
                 // The plant sends no rate: the controller estimates it from the angle
-                // (unless the configuration already chose an estimator).
+                // (unless the configuration already chose an estimator), with the
+                // observer on the nominal model, whose filtered angle the law is given.
                 if self.controller.rate_estimate.kind == RateEstimatorKind::Measured {
-                    self.controller.rate_estimate.kind = RateEstimatorKind::Levant;
+                    self.controller.rate_estimate.kind = RateEstimatorKind::Nominal;
+                    self.controller.rate_estimate.use_estimated_angle = true;
                 }
             }
         }

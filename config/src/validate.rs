@@ -206,11 +206,22 @@ impl Config {
             &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
         );
         check(
+            positive(re.nominal_bandwidth_rad_s) && re.nominal_bandwidth_rad_s < tick_rate_hz,
+            "controller.rate-estimate.nominal-bandwidth-rad-s",
+            re.nominal_bandwidth_rad_s.to_string(),
+            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
+        );
+        check_model(
+            &mut check,
+            "controller.rate-estimate.nominal-model",
+            &re.nominal_model,
+        );
+        check(
             self.plant.sensor.rate_measured || re.kind != RateEstimatorKind::Measured,
             "controller.rate-estimate.kind",
             "\"measured\"".into(),
-            "levant, linear or model with plant.sensor.rate-measured = false: the plant sends no \
-             rate, the controller must estimate it from the angle",
+            "levant, linear, model or nominal with plant.sensor.rate-measured = false: the plant \
+             sends no rate, the controller must estimate it from the angle",
         );
         let s = &c.smc;
         check(

@@ -113,6 +113,30 @@ fn inprocess_reports_follow_the_spec_for_both_profiles() {
     }
 }
 
+/// The encoder scenario over the wire: the plant sends the quantised angle and no rate,
+/// the controller daemon estimates the rate with the nominal observer, and every row is
+/// the in-process run's, bit for bit.
+#[test]
+fn the_encoder_scenario_in_lockstep_equals_inprocess_bit_for_bit() {
+    let args = ["--scenario", "encoder"];
+    let (a, _) = run("enc-inproc", "tuned", "inprocess", "5", &args);
+    let (b, _) = run("enc-lock", "tuned", "lockstep", "5", &args);
+    let (la, lb) = (telemetry_lines(&a), telemetry_lines(&b));
+    assert_eq!(la.len(), lb.len(), "row counts differ");
+    if let Some(i) = (0..la.len()).find(|&i| la[i] != lb[i]) {
+        panic!(
+            "first difference at line {i}:\n in-process {}\n lockstep   {}",
+            la[i], lb[i]
+        );
+    }
+    let (ra, rb) = (report(&a), report(&b));
+    assert_eq!(ra["tracking"], rb["tracking"], "metrics differ");
+    assert_eq!(rb["ended_by"], "completed", "{rb}");
+    let config = std::fs::read_to_string(b.join("config.toml")).unwrap();
+    assert!(config.contains("kind = \"nominal\""), "{config}");
+    assert!(config.contains("rate-measured = false"), "{config}");
+}
+
 #[test]
 fn a_short_run_reports_null_for_the_20s_metrics() {
     let (dir, _) = run("short", "liu", "inprocess", "10", &[]);

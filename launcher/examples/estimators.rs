@@ -23,10 +23,22 @@ fn run(
     scenario: Scenario,
     estimate: RateEstimateConfig,
 ) -> anyhow::Result<(Option<f64>, Option<f64>, Option<f64>)> {
+    run_on(profile, &[scenario], estimate)
+}
+
+/// The same on the scenarios applied in turn (the plant's keys of each: `encoder`'s sensor
+/// on `heavy`'s pendulum, say).
+fn run_on(
+    profile: &str,
+    scenarios: &[Scenario],
+    estimate: RateEstimateConfig,
+) -> anyhow::Result<(Option<f64>, Option<f64>, Option<f64>)> {
     let mut config = Config::layered(Some(profile), None)?;
     config.run.mode = Mode::Inprocess;
     config.controller.rate_estimate = estimate;
-    config.apply_scenario(scenario);
+    for &scenario in scenarios {
+        config.apply_scenario(scenario);
+    }
     config.validate()?;
     let outcome = run_inprocess(&config, &AtomicBool::new(false))?;
     let m = tracking_metrics(&config, &outcome.rows);
@@ -62,6 +74,15 @@ fn describe(e: &RateEstimateConfig) -> String {
         RateEstimatorKind::Model => {
             format!("model, ω = {} rad/s{angle}", e.model_bandwidth_rad_s)
         }
+        RateEstimatorKind::Nominal => format!(
+            "nominal, ω = {} rad/s, {}{angle}",
+            e.nominal_bandwidth_rad_s,
+            if e.nominal_disturbance {
+                "with d̂"
+            } else {
+                "no d̂"
+            }
+        ),
     }
 }
 
@@ -72,6 +93,7 @@ fn estimators() -> Vec<RateEstimateConfig> {
         RateEstimatorKind::Levant,
         RateEstimatorKind::Linear,
         RateEstimatorKind::Model,
+        RateEstimatorKind::Nominal,
     ] {
         for use_estimated_angle in [false, true] {
             list.push(RateEstimateConfig {
@@ -80,6 +102,14 @@ fn estimators() -> Vec<RateEstimateConfig> {
                 ..d
             });
         }
+    }
+    for use_estimated_angle in [false, true] {
+        list.push(RateEstimateConfig {
+            kind: RateEstimatorKind::Nominal,
+            nominal_disturbance: false,
+            use_estimated_angle,
+            ..d
+        });
     }
     list
 }
@@ -120,6 +150,58 @@ fn main() -> anyhow::Result<()> {
             sci(tv)
         );
     }
+    println!();
+    println!("The nominal observer on plants that are not its model, `tuned`, estimated angle: the `encoder` sensor on each scenario's plant, the observer assuming the paper's pendulum (\"paper's\") or the plant's own masses (\"own\"); encoder ITSE 0–10 s / TV(u) (1/s), — where the run fell.");
+    println!();
+    let bandwidths = [10.0, 20.0, 30.0, 60.0, 100.0];
+    print!("| plant | observer's model | d̂ |");
+    for w in bandwidths {
+        print!(" ω = {w} rad/s |");
+    }
+    println!();
+    println!("|---|---|---|{}", "---|".repeat(bandwidths.len()));
+    for scenario in [
+        Scenario::Nominal,
+        Scenario::Sine,
+        Scenario::Step,
+        Scenario::Heavy,
+        Scenario::Pole,
+    ] {
+        let mut plant = Config::default();
+        plant.apply_scenario(scenario);
+        let own = plant.plant.model;
+        let models = if own == Config::default().plant.model {
+            vec![("paper's", own)]
+        } else {
+            vec![("paper's", Config::default().plant.model), ("own", own)]
+        };
+        for (name, model) in models {
+            for nominal_disturbance in [true, false] {
+                print!(
+                    "| {} | {name} | {} |",
+                    scenario.name(),
+                    if nominal_disturbance { "yes" } else { "no" }
+                );
+                for w in bandwidths {
+                    let e = RateEstimateConfig {
+                        kind: RateEstimatorKind::Nominal,
+                        nominal_bandwidth_rad_s: w,
+                        nominal_model: model,
+                        nominal_disturbance,
+                        use_estimated_angle: true,
+                        ..RateEstimateConfig::default()
+                    };
+                    let (itse, tv, f) = run_on("tuned", &[scenario, Scenario::Encoder], e)?;
+                    if f.is_some() {
+                        print!(" — |");
+                    } else {
+                        print!(" {} / {} |", sci(itse), sci(tv));
+                    }
+                }
+                println!();
+            }
+        }
+    }
     if !sweep {
         return Ok(());
     }
@@ -157,6 +239,17 @@ fn main() -> anyhow::Result<()> {
                 use_estimated_angle,
                 ..d
             });
+        }
+        for nominal_disturbance in [true, false] {
+            for w in [5.0, 10.0, 20.0, 30.0, 60.0, 100.0] {
+                list.push(RateEstimateConfig {
+                    kind: RateEstimatorKind::Nominal,
+                    nominal_bandwidth_rad_s: w,
+                    nominal_disturbance,
+                    use_estimated_angle,
+                    ..d
+                });
+            }
         }
     }
     for e in list {

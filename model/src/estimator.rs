@@ -2,11 +2,15 @@
 //! (an encoder on the pole's axis): Levant's robust exact differentiator (the sliding-mode
 //! family), a linear second-order observer, or the same observer driven by the law's own
 //! model of the plant (f̂ + ĝ·u, the acceleration the law expects of the command it
-//! sent), so that it need not lag to filter. Pure, allocation-free, one step per
+//! sent), so that it need not lag to filter, or a discrete observer on a nominal model of
+//! the pendulum (the model's RK4 over the period with the command sent, corrected by the
+//! angle). Pure, allocation-free, one step per
 //! answered sample; the controller's half of the tick ([`crate::ControlTick`]) runs it,
 //! so the daemon and the in-process loop estimate alike.
 
 use serde::{Deserialize, Serialize};
+
+use crate::pendulum::PendulumParams;
 
 /// Which rate the law is given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -21,6 +25,10 @@ pub enum RateEstimatorKind {
     Linear,
     /// The linear observer driven by the law's model: x̂2' = f̂ + ĝ·u + ω²·(y − x̂1).
     Model,
+    /// A discrete observer on a nominal model of the pendulum (`nominal-model`): the
+    /// model's RK4 over the period with the command sent, then corrected by the angle,
+    /// both poles of the error at e^(−ω·T).
+    Nominal,
 }
 
 impl RateEstimatorKind {
@@ -30,6 +38,7 @@ impl RateEstimatorKind {
             RateEstimatorKind::Levant => "levant",
             RateEstimatorKind::Linear => "linear",
             RateEstimatorKind::Model => "model",
+            RateEstimatorKind::Nominal => "nominal",
         }
     }
 }
@@ -47,6 +56,14 @@ pub struct RateEstimateConfig {
     pub linear_bandwidth_rad_s: f64,
     /// Model: the model-driven observer's bandwidth ω (rad/s), both poles at −ω.
     pub model_bandwidth_rad_s: f64,
+    /// Nominal: the observer's bandwidth ω (rad/s), both poles of its error at e^(−ω·T).
+    pub nominal_bandwidth_rad_s: f64,
+    /// Nominal: the pendulum the observer assumes (by default the paper's).
+    pub nominal_model: PendulumParams,
+    /// Nominal: also estimate what the model misses as an acceleration d̂ on x2 (a third
+    /// state, held over the period, all three poles of the error at e^(−ω·T)): a wrong
+    /// mass or a disturbance then leaves no lasting bias on the rate.
+    pub nominal_disturbance: bool,
     /// The law is also given the estimator's angle (its filtered x1) instead of the
     /// measured one.
     pub use_estimated_angle: bool,
@@ -60,6 +77,9 @@ impl Default for RateEstimateConfig {
             levant_order: 2,
             linear_bandwidth_rad_s: 150.0,
             model_bandwidth_rad_s: 60.0,
+            nominal_bandwidth_rad_s: 10.0,
+            nominal_model: PendulumParams::default(),
+            nominal_disturbance: true,
             use_estimated_angle: false,
         }
     }
@@ -82,16 +102,39 @@ pub struct RateEstimator {
     /// Model: the acceleration the law's model expects over the coming period, f̂ + ĝ·u
     /// of the last command sent (0 until there is one, or where it is not finite).
     acceleration: f64,
+    /// Nominal: the last finite command sent (0 until there is one), and the observer's
+    /// correction gains on the angle's innovation, for x̂1, x̂2 and d̂ (0 without it).
+    command: f64,
+    gains: [f64; 3],
 }
 
 impl RateEstimator {
     pub fn new(config: RateEstimateConfig, period_ns: u64) -> Self {
+        let period_s = period_ns as f64 / 1e9;
+        // The error of an integrator chain under predict-then-correct, e⁻ₖ₊₁ = A(I − LC)e⁻ₖ,
+        // C = [1, 0, …], every pole at p. For (x1, x2), A = [[1, T], [0, 1]]: trace
+        // 2 − l1 − T·l2, determinant 1 − l1, so l1 = 1 − p², l2 = (1 − p)²/T. With d̂, A =
+        // [[1, T, T²/2], [0, 1, T], [0, 0, 1]]: l1 = 1 − p³, l2 = 3(1 − p)²(1 + p)/(2T),
+        // l3 = (1 − p)³/T².
+        let p = (-config.nominal_bandwidth_rad_s * period_s).exp();
+        let q = 1.0 - p;
+        let gains = if config.nominal_disturbance {
+            [
+                1.0 - p * p * p,
+                1.5 * q * q * (1.0 + p) / period_s,
+                q * q * q / (period_s * period_s),
+            ]
+        } else {
+            [1.0 - p * p, q * q / period_s, 0.0]
+        };
         Self {
             config,
-            period_s: period_ns as f64 / 1e9,
+            period_s,
             z: [0.0; 3],
             started: false,
             acceleration: 0.0,
+            command: 0.0,
+            gains,
         }
     }
 
@@ -116,20 +159,45 @@ impl RateEstimator {
         };
     }
 
+    /// The command sent for the coming period: the nominal observer's input over it (the
+    /// other kinds ignore it). A value that is not finite leaves the last one.
+    pub fn set_command(&mut self, u: f64) {
+        if u.is_finite() {
+            self.command = u;
+        }
+    }
+
     /// The (angle, rate) the law is given for the measured angle `x1` and rate `x2`
     /// (`x2` is ignored unless the kind is `measured`), `ticks` periods after the last
     /// call (1 unless samples were lost: the estimator then steps once per period, on the
-    /// angle it has now). One call per accepted sample.
+    /// angle it has now; the nominal observer predicts over each with the last command).
+    /// One call per accepted sample.
     pub fn observe(&mut self, x1: f64, x2: f64, ticks: u64) -> (f64, f64) {
-        if self.config.kind == RateEstimatorKind::Measured {
-            return (x1, x2);
-        }
-        if !self.started {
-            self.z = [x1, 0.0, 0.0];
-            self.started = true;
-        }
-        for _ in 0..ticks.max(1) {
-            self.step(x1);
+        match self.config.kind {
+            RateEstimatorKind::Measured => return (x1, x2),
+            RateEstimatorKind::Nominal if self.started => {
+                for _ in 0..ticks.max(1) {
+                    self.predict();
+                }
+                let innovation = x1 - self.z[0];
+                self.z[0] += self.gains[0] * innovation;
+                self.z[1] += self.gains[1] * innovation;
+                self.z[2] += self.gains[2] * innovation;
+            }
+            RateEstimatorKind::Nominal => {
+                // Nothing to predict from yet: the angle as measured, the rate 0.
+                self.z = [x1, 0.0, 0.0];
+                self.started = true;
+            }
+            _ => {
+                if !self.started {
+                    self.z = [x1, 0.0, 0.0];
+                    self.started = true;
+                }
+                for _ in 0..ticks.max(1) {
+                    self.step(x1);
+                }
+            }
         }
         let angle = if self.config.use_estimated_angle {
             self.z[0]
@@ -139,13 +207,36 @@ impl RateEstimator {
         (angle, self.z[1])
     }
 
+    /// The nominal observer's prediction over one period: the model's classical RK4 with
+    /// the last command (and d̂) held, as the plant integrates it.
+    fn predict(&mut self) {
+        let (h, u, m) = (self.period_s, self.command, &self.config.nominal_model);
+        let [x1, x2, d] = self.z;
+        let rate = |x1: f64, x2: f64| {
+            let (f, g) = m.f_and_g(x1, x2);
+            f + g * u + d
+        };
+        let (a1, a2) = (x2, rate(x1, x2));
+        let (b1, b2) = (
+            x2 + 0.5 * h * a2,
+            rate(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2),
+        );
+        let (c1, c2) = (
+            x2 + 0.5 * h * b2,
+            rate(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2),
+        );
+        let (d1, d2) = (x2 + h * c2, rate(x1 + h * c1, x2 + h * c2));
+        self.z[0] = x1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1);
+        self.z[1] = x2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2);
+    }
+
     /// One forward-Euler step of one period on the measured angle `x1`.
     fn step(&mut self, x1: f64) {
         let t = self.period_s;
         let [z0, z1, z2] = self.z;
         let sigma = z0 - x1;
         match self.config.kind {
-            RateEstimatorKind::Measured => {}
+            RateEstimatorKind::Measured | RateEstimatorKind::Nominal => {}
             RateEstimatorKind::Levant => {
                 let l = self.config.levant_lipschitz;
                 let sgn = sigma.signum() * f64::from(u8::from(sigma != 0.0));
@@ -283,6 +374,143 @@ mod tests {
         let off = track_model(RateEstimatorKind::Model, 20.0, 0.8);
         assert!(exact < 0.25 * linear, "model {exact}, linear {linear}");
         assert!(off < 0.5 * linear, "model 20 % off {off}, linear {linear}");
+    }
+
+    /// The worst rate error after 1 s of the nominal observer of bandwidth `w` assuming
+    /// `model` (with d̂ or not), on the paper's pendulum tracking 0.1·sin(πt) under a feedback-linearising
+    /// law on its true state, the angle quantised by `quantum` (0: exact); and the linear
+    /// observer's at 150 rad/s on the same angle.
+    fn track_nominal(
+        w: f64,
+        model: PendulumParams,
+        nominal_disturbance: bool,
+        quantum: f64,
+    ) -> (f64, f64) {
+        let plant = PendulumParams::default();
+        let config = RateEstimateConfig {
+            kind: RateEstimatorKind::Nominal,
+            nominal_bandwidth_rad_s: w,
+            nominal_model: model,
+            nominal_disturbance,
+            ..RateEstimateConfig::default()
+        };
+        let mut nominal = RateEstimator::new(config, 1_000_000);
+        let mut linear = RateEstimator::new(
+            RateEstimateConfig {
+                kind: RateEstimatorKind::Linear,
+                ..RateEstimateConfig::default()
+            },
+            1_000_000,
+        );
+        let (pi, h) = (std::f64::consts::PI, 1e-3);
+        let (mut x1, mut x2) = (0.02, 0.0);
+        let (mut worst, mut worst_linear): (f64, f64) = (0.0, 0.0);
+        for k in 0..5000 {
+            let t = k as f64 * h;
+            let y = if quantum > 0.0 {
+                (x1 / quantum).round() * quantum
+            } else {
+                x1
+            };
+            let (_, rate) = nominal.observe(y, f64::NAN, 1);
+            let (_, rate_linear) = linear.observe(y, f64::NAN, 1);
+            if t > 1.0 {
+                worst = worst.max((rate - x2).abs());
+                worst_linear = worst_linear.max((rate_linear - x2).abs());
+            }
+            let (xd, xd_dot, xd_ddot) = (
+                0.1 * (pi * t).sin(),
+                0.1 * pi * (pi * t).cos(),
+                -0.1 * pi * pi * (pi * t).sin(),
+            );
+            let (f, g) = plant.f_and_g(x1, x2);
+            let u = (-f + xd_ddot + 40.0 * (xd_dot - x2) + 400.0 * (xd - x1)) / g;
+            nominal.set_command(u);
+            // The plant: classical RK4 over the period with u held.
+            let rate_of = |a: f64, b: f64| {
+                let (f, g) = plant.f_and_g(a, b);
+                f + g * u
+            };
+            let (a1, a2) = (x2, rate_of(x1, x2));
+            let (b1, b2) = (
+                x2 + 0.5 * h * a2,
+                rate_of(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2),
+            );
+            let (c1, c2) = (
+                x2 + 0.5 * h * b2,
+                rate_of(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2),
+            );
+            let (d1, d2) = (x2 + h * c2, rate_of(x1 + h * c1, x2 + h * c2));
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1);
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2);
+        }
+        (worst, worst_linear)
+    }
+
+    #[test]
+    fn the_nominal_observer_is_exact_on_its_model_and_filters_quantisation_without_lag() {
+        let quantum = 2.0 * std::f64::consts::PI / 4096.0;
+        let paper = PendulumParams::default();
+        let heavy = PendulumParams {
+            cart_mass_kg: 2.0,
+            ..paper
+        };
+        for d in [false, true] {
+            // On its own model and an exact angle, the prediction is the plant's own RK4:
+            // the error decays at e^(−ωT) a tick, to rounding.
+            let (exact, _) = track_nominal(30.0, paper, d, 0.0);
+            assert!(exact < 1e-9, "d̂ {d}: {exact}");
+            // On the encoder's angle it passes far less of the quantisation than the
+            // linear observer, with no lag to pay for it.
+            let (quantised, linear) = track_nominal(30.0, paper, d, quantum);
+            assert!(
+                quantised < 0.25 * linear,
+                "d̂ {d}: nominal {quantised}, linear {linear}"
+            );
+        }
+        // A model that is wrong (twice the cart's mass). Without d̂ the correction takes
+        // the difference with a bias of about 2·Δa/ω on the rate (Δa the model's error in
+        // the acceleration), so a higher bandwidth follows the rate more closely; with d̂,
+        // what the model gets wrong is estimated, and no bias lasts.
+        let (slow, _) = track_nominal(30.0, heavy, false, quantum);
+        let (fast, _) = track_nominal(100.0, heavy, false, quantum);
+        assert!(slow.is_finite() && slow < 0.2, "ω = 30: {slow}");
+        assert!(fast < 0.6 * slow, "ω = 100: {fast}, ω = 30: {slow}");
+        let (estimated, _) = track_nominal(30.0, heavy, true, quantum);
+        let (right, _) = track_nominal(30.0, paper, true, quantum);
+        eprintln!("slow {slow} fast {fast} estimated {estimated} right {right}");
+        assert!(
+            estimated < 0.25 * slow,
+            "with d̂ {estimated}, without {slow}"
+        );
+    }
+
+    #[test]
+    fn the_nominal_observer_predicts_over_lost_ticks_and_ignores_a_non_finite_command() {
+        let config = RateEstimateConfig {
+            kind: RateEstimatorKind::Nominal,
+            ..RateEstimateConfig::default()
+        };
+        let mut a = RateEstimator::new(config, 1_000_000);
+        let mut b = a;
+        a.observe(0.01, f64::NAN, 1);
+        b.observe(0.01, f64::NAN, 1);
+        a.set_command(2.0);
+        b.set_command(2.0);
+        b.set_command(f64::NAN);
+        // Three periods at once predict three times with the command held, then correct
+        // once: as if the two samples between had been the prediction itself.
+        let mut c = a;
+        let gap = a.observe(0.012, f64::NAN, 3);
+        assert_eq!(gap, b.observe(0.012, f64::NAN, 3));
+        for _ in 0..3 {
+            c.predict();
+        }
+        let innovation = 0.012 - c.z[0];
+        assert_eq!(gap.1, c.z[1] + c.gains[1] * innovation);
+        // The first sample gives the angle and a rate of 0.
+        let mut d = RateEstimator::new(config, 1_000_000);
+        assert_eq!(d.observe(0.3, 5.0, 1), (0.3, 0.0));
     }
 
     #[test]

@@ -180,6 +180,7 @@ impl<C: Controller> ControlTick<C> {
             self.law.note_sent(u);
             self.estimator
                 .set_model_acceleration(self.model.0 + self.model.1 * u);
+            self.estimator.set_command(u);
         }
     }
 
@@ -238,6 +239,7 @@ impl<C: Controller> ControlTick<C> {
         if u.is_finite() {
             self.last_u = Some(u);
         }
+        self.estimator.set_command(u);
         if self.estimator.kind() == RateEstimatorKind::Model {
             // What the law's model expects of the command as sent (after the limits), with
             // the ĝ it divided by (g-min where the projection held ĝ up).
