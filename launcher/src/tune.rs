@@ -25,9 +25,9 @@
 //!   lot.
 //! - P_s: the share of u's power above 50 Hz (t ≥ 2 s), P0 = 1e-7, a tenth of the
 //!   `tuned` profile's limit: 0.4 at 1e-8, 10 at 1e-6, 63 for a u that chatters. Only
-//!   where the ideal u is smooth: not with sensor noise (P then measures the sensor, which
-//!   the total variation already prices) nor with a step disturbance (which asks for a
-//!   step in u).
+//!   where the ideal u is smooth: not with sensor noise or an encoder (P then measures
+//!   the sensor, which the total variation already prices) nor with a step disturbance
+//!   (which asks for a step in u).
 //! - n_s: the number of ticks after 0.5 s at which u was saturated.
 //! - D_s = 1e8·(2 − the fraction of the run completed) if the run diverged: the
 //!   pendulum fell, u or a metric was not finite, a state sample was rejected, the
@@ -1208,12 +1208,14 @@ pub fn constraint_failures(config: &Config, evaluation: &Evaluation) -> Vec<Stri
     failures
 }
 
-/// The ideal u is smooth: no sensor noise and no step in d (where the cost prices the
-/// power above 50 Hz).
+/// The ideal u is smooth: no sensor noise, no encoder's quantisation (noise of its own:
+/// a rate estimated from whole counts passes some of it into u) and no step in d (where
+/// the cost prices the power above 50 Hz).
 fn smooth(config: &Config) -> bool {
     let noise = &config.plant.sensor_noise;
     noise.angle_std_rad == 0.0
         && noise.rate_std_rad_s == 0.0
+        && config.plant.sensor.encoder_counts_per_rev == 0
         && !matches!(config.plant.disturbance, DisturbanceConfig::Step { .. })
 }
 
@@ -1405,7 +1407,7 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
     );
     let _ = writeln!(
         s,
-        "# (P_s: u's power share above 50 Hz; not with sensor noise or a step in d) + saturated ticks after {SATURATION_FREE_S} s"
+        "# (P_s: u's power share above 50 Hz; not with sensor noise, an encoder or a step in d) + saturated ticks after {SATURATION_FREE_S} s"
     );
     let _ = writeln!(
         s,
