@@ -27,7 +27,7 @@ pub enum RateEstimatorKind {
     Model,
     /// A discrete observer on a nominal model of the pendulum (`nominal-model`): the
     /// model's RK4 over the period with the command sent, then corrected by the angle,
-    /// both poles of the error at e^(−ω·T).
+    /// every pole of the error at e^(−ω·T) (two, or three with `nominal-disturbance`).
     Nominal,
 }
 
@@ -56,7 +56,7 @@ pub struct RateEstimateConfig {
     pub linear_bandwidth_rad_s: f64,
     /// Model: the model-driven observer's bandwidth ω (rad/s), both poles at −ω.
     pub model_bandwidth_rad_s: f64,
-    /// Nominal: the observer's bandwidth ω (rad/s), both poles of its error at e^(−ω·T).
+    /// Nominal: the observer's bandwidth ω (rad/s), every pole of its error at e^(−ω·T).
     pub nominal_bandwidth_rad_s: f64,
     /// Nominal: the pendulum the observer assumes (by default the paper's).
     pub nominal_model: PendulumParams,
@@ -273,6 +273,7 @@ impl RateEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pendulum::{PendulumPlant, PlantSetup};
 
     fn track(kind: RateEstimatorKind, quantum: f64) -> f64 {
         let config = RateEstimateConfig {
@@ -377,16 +378,17 @@ mod tests {
     }
 
     /// The worst rate error after 1 s of the nominal observer of bandwidth `w` assuming
-    /// `model` (with d̂ or not), on the paper's pendulum tracking 0.1·sin(πt) under a feedback-linearising
-    /// law on its true state, the angle quantised by `quantum` (0: exact); and the linear
-    /// observer's at 150 rad/s on the same angle.
+    /// `model` (with d̂ or not), on the plant process's pendulum (the paper's) tracking
+    /// 0.1·sin(πt) under a feedback-linearising law on its true state, the angle
+    /// quantised by `quantum` (0: exact); and the linear observer's at 150 rad/s on the
+    /// same angle.
     fn track_nominal(
         w: f64,
         model: PendulumParams,
         nominal_disturbance: bool,
         quantum: f64,
     ) -> (f64, f64) {
-        let plant = PendulumParams::default();
+        let paper = PendulumParams::default();
         let config = RateEstimateConfig {
             kind: RateEstimatorKind::Nominal,
             nominal_bandwidth_rad_s: w,
@@ -402,11 +404,17 @@ mod tests {
             },
             1_000_000,
         );
-        let (pi, h) = (std::f64::consts::PI, 1e-3);
-        let (mut x1, mut x2) = (0.02, 0.0);
+        // The plant process's own pendulum, from 0.02 rad at rest.
+        let setup = PlantSetup {
+            initial_angle_rad: 0.02,
+            ..PlantSetup::default()
+        };
+        let mut plant = PendulumPlant::new(&setup, 1_000_000, 0);
+        let pi = std::f64::consts::PI;
         let (mut worst, mut worst_linear): (f64, f64) = (0.0, 0.0);
-        for k in 0..5000 {
-            let t = k as f64 * h;
+        for _ in 0..5000 {
+            let sample = plant.sample();
+            let (t, [x1, x2]) = (sample.t, sample.x);
             let y = if quantum > 0.0 {
                 (x1 / quantum).round() * quantum
             } else {
@@ -423,26 +431,10 @@ mod tests {
                 0.1 * pi * (pi * t).cos(),
                 -0.1 * pi * pi * (pi * t).sin(),
             );
-            let (f, g) = plant.f_and_g(x1, x2);
+            let (f, g) = paper.f_and_g(x1, x2);
             let u = (-f + xd_ddot + 40.0 * (xd_dot - x2) + 400.0 * (xd - x1)) / g;
             nominal.set_command(u);
-            // The plant: classical RK4 over the period with u held.
-            let rate_of = |a: f64, b: f64| {
-                let (f, g) = plant.f_and_g(a, b);
-                f + g * u
-            };
-            let (a1, a2) = (x2, rate_of(x1, x2));
-            let (b1, b2) = (
-                x2 + 0.5 * h * a2,
-                rate_of(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2),
-            );
-            let (c1, c2) = (
-                x2 + 0.5 * h * b2,
-                rate_of(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2),
-            );
-            let (d1, d2) = (x2 + h * c2, rate_of(x1 + h * c1, x2 + h * c2));
-            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1);
-            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2);
+            plant.advance(u);
         }
         (worst, worst_linear)
     }
@@ -456,8 +448,9 @@ mod tests {
             ..paper
         };
         for d in [false, true] {
-            // On its own model and an exact angle, the prediction is the plant's own RK4:
-            // the error decays at e^(−ωT) a tick, to rounding.
+            // On its own model and an exact angle, the prediction is the plant's RK4 (to
+            // rounding: the plant takes its later stages' sin and cos by angle addition):
+            // the error decays at e^(−ωT) a tick.
             let (exact, _) = track_nominal(30.0, paper, d, 0.0);
             assert!(exact < 1e-9, "d̂ {d}: {exact}");
             // On the encoder's angle it passes far less of the quantisation than the
