@@ -465,6 +465,7 @@ pub fn control_tick(config: &Config) -> Result<ControlTick<AnyController>, Build
         config.timing.period_ns,
     )
     .with_command_limits(command_limits(config))
+    .with_actuation_delay(config.timing.delay_ticks)
     .with_rate_estimate(config.controller.rate_estimate))
 }
 

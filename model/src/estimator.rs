@@ -102,9 +102,13 @@ pub struct RateEstimator {
     /// Model: the acceleration the law's model expects over the coming period, f̂ + ĝ·u
     /// of the last command sent (0 until there is one, or where it is not finite).
     acceleration: f64,
-    /// Nominal: the last finite command sent (0 until there is one), and the observer's
-    /// correction gains on the angle's innovation, for x̂1, x̂2 and d̂ (0 without it).
+    /// Nominal: the command the plant applies over the coming period (0 until there is
+    /// one), the last one sent where the plant applies it a tick late (`delay_ticks` 1),
+    /// and the observer's correction gains on the angle's innovation, for x̂1, x̂2 and d̂
+    /// (0 without it).
     command: f64,
+    sent: f64,
+    delay_ticks: u32,
     gains: [f64; 3],
 }
 
@@ -134,8 +138,18 @@ impl RateEstimator {
             started: false,
             acceleration: 0.0,
             command: 0.0,
+            sent: 0.0,
+            delay_ticks: 0,
             gains,
         }
+    }
+
+    /// The same for a plant that applies each command `delay_ticks` periods after it was
+    /// sent (`timing.delay-ticks`, 0 or 1; u = 0 until the first is due): the nominal
+    /// observer predicts with the command the plant is applying.
+    pub fn with_delay_ticks(mut self, delay_ticks: u32) -> Self {
+        self.delay_ticks = delay_ticks;
+        self
     }
 
     pub fn kind(&self) -> RateEstimatorKind {
@@ -159,11 +173,18 @@ impl RateEstimator {
         };
     }
 
-    /// The command sent for the coming period: the nominal observer's input over it (the
-    /// other kinds ignore it). A value that is not finite leaves the last one.
+    /// The command just sent: the nominal observer's input over the coming period, or
+    /// over the one after it with a delay of a tick (the other kinds ignore it). A value
+    /// that is not finite is not sent, and changes nothing.
     pub fn set_command(&mut self, u: f64) {
-        if u.is_finite() {
+        if !u.is_finite() {
+            return;
+        }
+        if self.delay_ticks == 0 {
             self.command = u;
+        } else {
+            self.command = self.sent;
+            self.sent = u;
         }
     }
 
@@ -388,6 +409,19 @@ mod tests {
         nominal_disturbance: bool,
         quantum: f64,
     ) -> (f64, f64) {
+        track_delayed(w, model, nominal_disturbance, quantum, 0, 0)
+    }
+
+    /// [`track_nominal`] with a plant that applies each command `plant_delay` ticks after
+    /// it is sent, and an observer told `observer_delay`.
+    fn track_delayed(
+        w: f64,
+        model: PendulumParams,
+        nominal_disturbance: bool,
+        quantum: f64,
+        plant_delay: u32,
+        observer_delay: u32,
+    ) -> (f64, f64) {
         let paper = PendulumParams::default();
         let config = RateEstimateConfig {
             kind: RateEstimatorKind::Nominal,
@@ -396,7 +430,7 @@ mod tests {
             nominal_disturbance,
             ..RateEstimateConfig::default()
         };
-        let mut nominal = RateEstimator::new(config, 1_000_000);
+        let mut nominal = RateEstimator::new(config, 1_000_000).with_delay_ticks(observer_delay);
         let mut linear = RateEstimator::new(
             RateEstimateConfig {
                 kind: RateEstimatorKind::Linear,
@@ -404,6 +438,7 @@ mod tests {
             },
             1_000_000,
         );
+        let mut previous = 0.0;
         // The plant process's own pendulum, from 0.02 rad at rest.
         let setup = PlantSetup {
             initial_angle_rad: 0.02,
@@ -434,7 +469,13 @@ mod tests {
             let (f, g) = paper.f_and_g(x1, x2);
             let u = (-f + xd_ddot + 40.0 * (xd_dot - x2) + 400.0 * (xd - x1)) / g;
             nominal.set_command(u);
-            plant.advance(u);
+            if plant_delay == 0 {
+                plant.advance(u);
+            } else {
+                // The answer to the last tick (u = 0 at tick 0).
+                plant.advance(previous);
+                previous = u;
+            }
         }
         (worst, worst_linear)
     }
@@ -476,6 +517,18 @@ mod tests {
             estimated < 0.25 * slow,
             "with d̂ {estimated}, without {slow}"
         );
+    }
+
+    #[test]
+    fn the_nominal_observer_predicts_with_the_command_the_plant_applies() {
+        let paper = PendulumParams::default();
+        // A plant that applies each answer a tick late (timing.delay-ticks = 1): told so,
+        // the observer predicts with the command being applied and stays exact; not told,
+        // it is a tick off and biased.
+        let (told, _) = track_delayed(30.0, paper, false, 0.0, 1, 1);
+        let (untold, _) = track_delayed(30.0, paper, false, 0.0, 1, 0);
+        assert!(told < 1e-9, "{told}");
+        assert!(untold > 1e-4, "{untold}");
     }
 
     #[test]

@@ -127,6 +127,8 @@ pub struct ControlTick<C> {
     estimator: RateEstimator,
     /// The tick of the last sample the estimator took.
     estimated_k: Option<u64>,
+    /// Periods between a command's sending and the plant applying it (for the estimator).
+    delay_ticks: u32,
     /// The law's last f̂ and ĝ, for the model-driven estimator's acceleration f̂ + ĝ·u
     /// when a command is sent that the law did not compute.
     model: (f64, f64),
@@ -146,13 +148,23 @@ impl<C: Controller> ControlTick<C> {
             last_u: None,
             estimator: RateEstimator::new(RateEstimateConfig::default(), period_ns),
             estimated_k: None,
+            delay_ticks: 0,
             model: (0.0, 0.0),
         }
     }
 
     /// The same, with the law given the rate `estimate` makes from the angle.
     pub fn with_rate_estimate(mut self, estimate: RateEstimateConfig) -> Self {
-        self.estimator = RateEstimator::new(estimate, self.period_ns);
+        self.estimator =
+            RateEstimator::new(estimate, self.period_ns).with_delay_ticks(self.delay_ticks);
+        self
+    }
+
+    /// The same, for a plant that applies each command `delay_ticks` periods after it is
+    /// sent (`timing.delay-ticks`): what the nominal rate estimate predicts with.
+    pub fn with_actuation_delay(mut self, delay_ticks: u32) -> Self {
+        self.delay_ticks = delay_ticks;
+        self.estimator = self.estimator.with_delay_ticks(delay_ticks);
         self
     }
 
