@@ -193,24 +193,18 @@ impl Config {
             "1 or 2",
         );
         let tick_rate_hz = 1e9 / t.period_ns as f64;
-        check(
-            positive(re.linear_bandwidth_rad_s) && re.linear_bandwidth_rad_s < tick_rate_hz,
-            "controller.rate-estimate.linear-bandwidth-rad-s",
-            re.linear_bandwidth_rad_s.to_string(),
-            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
-        );
-        check(
-            positive(re.model_bandwidth_rad_s) && re.model_bandwidth_rad_s < tick_rate_hz,
-            "controller.rate-estimate.model-bandwidth-rad-s",
-            re.model_bandwidth_rad_s.to_string(),
-            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
-        );
-        check(
-            positive(re.nominal_bandwidth_rad_s) && re.nominal_bandwidth_rad_s < tick_rate_hz,
-            "controller.rate-estimate.nominal-bandwidth-rad-s",
-            re.nominal_bandwidth_rad_s.to_string(),
-            &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
-        );
+        for (key, bandwidth) in [
+            ("linear", re.linear_bandwidth_rad_s),
+            ("model", re.model_bandwidth_rad_s),
+            ("nominal", re.nominal_bandwidth_rad_s),
+        ] {
+            check(
+                positive(bandwidth) && bandwidth < tick_rate_hz,
+                &format!("controller.rate-estimate.{key}-bandwidth-rad-s"),
+                bandwidth.to_string(),
+                &format!("> 0 and below the tick rate in 1/s ({tick_rate_hz})"),
+            );
+        }
         check_model(
             &mut check,
             "controller.rate-estimate.nominal-model",

@@ -231,24 +231,13 @@ impl RateEstimator {
     /// The nominal observer's prediction over one period: the model's classical RK4 with
     /// the last command (and d̂) held, as the plant integrates it.
     fn predict(&mut self) {
-        let (h, u, m) = (self.period_s, self.command, &self.config.nominal_model);
         let [x1, x2, d] = self.z;
-        let rate = |x1: f64, x2: f64| {
-            let (f, g) = m.f_and_g(x1, x2);
-            f + g * u + d
-        };
-        let (a1, a2) = (x2, rate(x1, x2));
-        let (b1, b2) = (
-            x2 + 0.5 * h * a2,
-            rate(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2),
-        );
-        let (c1, c2) = (
-            x2 + 0.5 * h * b2,
-            rate(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2),
-        );
-        let (d1, d2) = (x2 + h * c2, rate(x1 + h * c1, x2 + h * c2));
-        self.z[0] = x1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1);
-        self.z[1] = x2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2);
+        let [p1, p2] = self
+            .config
+            .nominal_model
+            .rk4_step([x1, x2], self.command, d, self.period_s);
+        self.z[0] = p1;
+        self.z[1] = p2;
     }
 
     /// One forward-Euler step of one period on the measured angle `x1`.

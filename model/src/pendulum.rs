@@ -54,10 +54,28 @@ impl PendulumParams {
         (f, g)
     }
 
-    #[cfg(test)]
-    fn derivative(&self, x: &Vector2<f64>, u: f64, d: f64) -> Vector2<f64> {
-        let (f, g) = self.f_and_g(x[0], x[1]);
-        Vector2::new(x[1], f + g * u + d)
+    /// One classical RK4 step of h seconds from x = (x1, x2), with u and d held and the
+    /// library's sin and cos at every stage. (The plant process takes its later stages'
+    /// sin and cos by angle addition: the same to rounding, tested.)
+    pub fn rk4_step(&self, [x1, x2]: [f64; 2], u: f64, d: f64, h: f64) -> [f64; 2] {
+        let rate = |x1: f64, x2: f64| {
+            let (f, g) = self.f_and_g(x1, x2);
+            f + g * u + d
+        };
+        let (a1, a2) = (x2, rate(x1, x2));
+        let (b1, b2) = (
+            x2 + 0.5 * h * a2,
+            rate(x1 + 0.5 * h * a1, x2 + 0.5 * h * a2),
+        );
+        let (c1, c2) = (
+            x2 + 0.5 * h * b2,
+            rate(x1 + 0.5 * h * b1, x2 + 0.5 * h * b2),
+        );
+        let (d1, d2) = (x2 + h * c2, rate(x1 + h * c1, x2 + h * c2));
+        [
+            x1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1),
+            x2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2),
+        ]
     }
 }
 
@@ -584,19 +602,13 @@ mod tests {
         let mut plant = PendulumPlant::new(&config, 1_000_000, 1);
         let p = config.model;
         let h = 1e-3;
-        let mut x = Vector2::new(0.3, 0.0);
+        let mut x = [0.3, 0.0];
         let mut largest = 0.0f64;
         for k in 0..20_000 {
-            let law =
-                |x: &Vector2<f64>| 5.0 * (k as f64 * 0.003).sin() - 100.0 * x[0] - 20.0 * x[1];
+            let law = |x: [f64; 2]| 5.0 * (k as f64 * 0.003).sin() - 100.0 * x[0] - 20.0 * x[1];
             plant.sample();
-            plant.advance(law(&plant.x));
-            let u = law(&x);
-            let k1 = p.derivative(&x, u, 0.0);
-            let k2 = p.derivative(&(x + k1 * (h / 2.0)), u, 0.0);
-            let k3 = p.derivative(&(x + k2 * (h / 2.0)), u, 0.0);
-            let k4 = p.derivative(&(x + k3 * h), u, 0.0);
-            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            plant.advance(law([plant.x[0], plant.x[1]]));
+            x = p.rk4_step(x, law(x), 0.0, h);
             largest = largest.max((plant.x[0] - x[0]).abs());
             assert!(
                 largest <= 1e-16,
