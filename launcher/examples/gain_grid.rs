@@ -3,7 +3,7 @@
 //! on: what the paper's law does without it, and what the protection changes.
 //!
 //! ```text
-//! cargo run --release -p afsmc-controller --example gain_grid
+//! cargo run --release -p afsmc-launcher --example gain_grid
 //! ```
 
 use std::sync::atomic::AtomicBool;
