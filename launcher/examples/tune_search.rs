@@ -47,6 +47,8 @@ fn main() -> anyhow::Result<()> {
     base.run.mode = Mode::Inprocess;
     // Ticks k = 0 … periods: a whole run's rows.
     let periods = afsmc_common::time::tick_count(base.run.duration_s, base.timing.period_ns);
+    // `afsmc tune`'s defaults: --scenarios nominal,sine,step,heavy,noisy, --params
+    // k1,r1,r2,r3, --step 2.
     let options = TuneOptions {
         base,
         scenarios: vec![
