@@ -23,6 +23,10 @@ pub const OPERATOR: u32 = 1 << 8;
 /// Controller: held in the safe state by an operator's `afsmc estop` (u = safe-u, the
 /// law not stepped) until `afsmc resume`. This control answers the tick.
 pub const ESTOP: u32 = 1 << 9;
+/// Controller: the cart is beyond `limits.cart-position-m`, the soft limit inside the
+/// track: the angle's reference is set aside and the cart is brought back to the centre
+/// with the pole held up (docs/control-problem.md, "The cart's soft limit").
+pub const CART_LIMIT: u32 = 1 << 10;
 
 /// Plant: no control arrived for this tick in time; the fallback was applied.
 pub const DEADLINE_MISS: u32 = 1 << 16;
@@ -48,3 +52,11 @@ pub const RATE_NOT_MEASURED: u32 = 1 << 22;
 /// the plant's final status follows. A controller does not take the silence after it for
 /// a lost plant (docs/wire.md §5.8). Never in telemetry.
 pub const LAST_TICK: u32 = 1 << 24;
+/// Plant, on a state only: the cart's position x3 is measured (`x3_m` holds it; NaN
+/// otherwise). A plant that knows nothing of a cart leaves this and the next bit clear.
+pub const CART_POSITION_MEASURED: u32 = 1 << 25;
+/// Plant, on a state only: the cart's velocity x4 is measured (`x4_m_s` holds it).
+pub const CART_VELOCITY_MEASURED: u32 = 1 << 26;
+/// Plant: |x3| passed `plant.track-half-length-m`, the end of the track: the run ends at
+/// this tick.
+pub const TRACK_END: u32 = 1 << 27;

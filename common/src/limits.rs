@@ -14,6 +14,10 @@ pub struct StateLimits {
     /// A state sample with |x1| or |x2| beyond these is rejected.
     pub max_angle_rad: f64,
     pub max_rate_rad_s: f64,
+    /// The cart's soft limit (m), inside the track's end: beyond |x3| > this the
+    /// controller sets the angle's reference aside and brings the cart back to the centre
+    /// (flag CART_LIMIT); 0: none.
+    pub cart_position_m: f64,
 }
 
 impl Default for StateLimits {
@@ -22,6 +26,7 @@ impl Default for StateLimits {
             fallen_angle_rad: PI / 3.0,
             max_angle_rad: PI / 3.0,
             max_rate_rad_s: 20.0,
+            cart_position_m: 0.0,
         }
     }
 }

@@ -53,6 +53,10 @@
 //!         t_s,
 //!         x1_rad: x1,
 //!         x2_rad_s: x2,
+//!         // This rig sends no cart (a cart-pole rig publishes x3 and x4 with
+//!         // publish_cart_state and the CART_*_MEASURED bits).
+//!         x3_m: f64::NAN,
+//!         x4_m_s: f64::NAN,
 //!         // What a rig without a model does not know (the plots skip NaN).
 //!         f: f64::NAN,
 //!         g: f64::NAN,
@@ -301,13 +305,29 @@ impl PlantPort {
         }
     }
 
-    /// Publishes the state of tick `seq` and wakes the controller; returns the publish time.
+    /// Publishes the state of tick `seq` of a plant that sends no cart (x3 and x4 NaN,
+    /// neither CART_*_MEASURED bit) and wakes the controller; returns the publish time.
     pub fn publish_state(
         &mut self,
         seq: u64,
         t_s: f64,
         x1_rad: f64,
         x2_rad_s: f64,
+        flag_bits: u32,
+    ) -> Result<u64, IpcError> {
+        self.publish_cart_state(seq, t_s, x1_rad, x2_rad_s, [f64::NAN; 2], flag_bits)
+    }
+
+    /// Publishes the state of tick `seq` with the cart's [x3 (m), x4 (m/s)] (NaN where not
+    /// measured; `flag_bits` says which are, with CART_POSITION_MEASURED and
+    /// CART_VELOCITY_MEASURED) and wakes the controller; returns the publish time.
+    pub fn publish_cart_state(
+        &mut self,
+        seq: u64,
+        t_s: f64,
+        x1_rad: f64,
+        x2_rad_s: f64,
+        [x3_m, x4_m_s]: [f64; 2],
         flag_bits: u32,
     ) -> Result<u64, IpcError> {
         let publish_ns = iox::monotonic_ns();
@@ -319,6 +339,8 @@ impl PlantPort {
             t_s,
             x1_rad,
             x2_rad_s,
+            x3_m,
+            x4_m_s,
             flags: flag_bits,
             wire_version: WIRE_VERSION,
         };

@@ -12,14 +12,14 @@ use iceoryx2::prelude::*;
 use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 /// The version of the wire layout; part of every type name.
-pub const WIRE_VERSION: u32 = 2;
+pub const WIRE_VERSION: u32 = 3;
 
 /// The plant's state at one tick. Published by the plant on `afsmc/<instance>/state`.
 #[derive(
     Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/PlantState/v2")]
+#[type_name("afsmc/PlantState/v3")]
 pub struct PlantState {
     /// Changes whenever a plant process starts (any value; a new one means seq restarts).
     pub epoch: u64,
@@ -34,6 +34,10 @@ pub struct PlantState {
     /// The measured angle (rad) and rate (rad/s).
     pub x1_rad: f64,
     pub x2_rad_s: f64,
+    /// The cart's measured position (m) and velocity (m/s): NaN unless the flags say
+    /// CART_POSITION_MEASURED, CART_VELOCITY_MEASURED.
+    pub x3_m: f64,
+    pub x4_m_s: f64,
     /// Plant bits of [`crate::flags`].
     pub flags: u32,
     /// [`WIRE_VERSION`].
@@ -45,7 +49,7 @@ pub struct PlantState {
     Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/ControlInput/v2")]
+#[type_name("afsmc/ControlInput/v3")]
 pub struct ControlInput {
     /// The epoch and seq of the state this answers (for a safe-state control: the last seen).
     pub epoch: u64,
@@ -84,7 +88,7 @@ impl ControlInput {
     Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/ControllerTelemetry/v2")]
+#[type_name("afsmc/ControllerTelemetry/v3")]
 pub struct ControllerTelemetry {
     pub epoch: u64,
     pub seq: u64,
@@ -99,6 +103,11 @@ pub struct ControllerTelemetry {
     pub f_hat: f64,
     pub g_hat: f64,
     pub h_hat: f64,
+    /// The cart as the controller saw it: x3 (m), x4 measured or estimated (m/s), and
+    /// x3d, the cart's target (m); NaN where no cart was seen or no outer loop acts.
+    pub x3_m: f64,
+    pub x4_m_s: f64,
+    pub x3d_m: f64,
     /// Time spent in the control law (ns).
     pub compute_ns: u64,
     /// State publish → controller wake (ns), both on this host's CLOCK_MONOTONIC.
@@ -113,7 +122,7 @@ pub struct ControllerTelemetry {
     Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, Immutable, KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/PlantTelemetry/v2")]
+#[type_name("afsmc/PlantTelemetry/v3")]
 pub struct PlantTelemetry {
     pub epoch: u64,
     pub seq: u64,
@@ -121,6 +130,9 @@ pub struct PlantTelemetry {
     /// The true state (rad, rad/s).
     pub x1_rad: f64,
     pub x2_rad_s: f64,
+    /// The cart's true position (m) and velocity (m/s); NaN from a plant that has no cart.
+    pub x3_m: f64,
+    pub x4_m_s: f64,
     /// The true f(x), g(x) and d(t).
     pub f: f64,
     pub g: f64,
@@ -153,7 +165,7 @@ pub struct PlantTelemetry {
     KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/ControllerStatus/v2")]
+#[type_name("afsmc/ControllerStatus/v3")]
 pub struct ControllerStatus {
     /// The controller process (a restarted one has another pid).
     pub pid: u32,
@@ -206,7 +218,7 @@ pub struct ControllerStatus {
     KnownLayout,
 )]
 #[repr(C)]
-#[type_name("afsmc/PlantStatus/v2")]
+#[type_name("afsmc/PlantStatus/v3")]
 pub struct PlantStatus {
     pub pid: u32,
     pub wire_version: u32,
@@ -291,17 +303,20 @@ mod tests {
     /// The sizes docs/wire.md states; a change here is a new wire version.
     #[test]
     fn layouts_have_the_documented_sizes_and_no_padding() {
-        assert_eq!(size_of::<PlantState>(), 64);
+        assert_eq!(size_of::<PlantState>(), 80);
         assert_eq!(size_of::<ControlInput>(), 48);
-        assert_eq!(size_of::<ControllerTelemetry>(), 120);
-        assert_eq!(size_of::<PlantTelemetry>(), 104);
+        assert_eq!(size_of::<ControllerTelemetry>(), 144);
+        assert_eq!(size_of::<PlantTelemetry>(), 120);
         assert_eq!(size_of::<ControllerStatus>(), 144);
         assert_eq!(size_of::<PlantStatus>(), 128);
         assert_eq!(align_of::<PlantState>(), 8);
-        assert_eq!(std::mem::offset_of!(PlantState, flags), 56);
+        assert_eq!(std::mem::offset_of!(PlantState, x3_m), 56);
+        assert_eq!(std::mem::offset_of!(PlantState, flags), 72);
         assert_eq!(std::mem::offset_of!(ControlInput, u), 32);
-        assert_eq!(std::mem::offset_of!(ControllerTelemetry, compute_ns), 96);
-        assert_eq!(std::mem::offset_of!(PlantTelemetry, lateness_ns), 88);
+        assert_eq!(std::mem::offset_of!(ControllerTelemetry, x3_m), 96);
+        assert_eq!(std::mem::offset_of!(ControllerTelemetry, compute_ns), 120);
+        assert_eq!(std::mem::offset_of!(PlantTelemetry, x3_m), 40);
+        assert_eq!(std::mem::offset_of!(PlantTelemetry, lateness_ns), 104);
     }
 
     /// The bytes a message crosses a bridge as are its fields at docs/wire.md's offsets,
@@ -316,16 +331,20 @@ mod tests {
             t_s: 0.042,
             x1_rad: -0.5,
             x2_rad_s: 1.25,
+            x3_m: 0.125,
+            x4_m_s: f64::NAN,
             flags: 3,
             wire_version: WIRE_VERSION,
         };
         let bytes = state.as_bytes();
-        assert_eq!(bytes.len(), 64);
+        assert_eq!(bytes.len(), 80);
         assert_eq!(bytes[8..16], 42u64.to_ne_bytes());
         assert_eq!(bytes[40..48], (-0.5f64).to_ne_bytes());
-        assert_eq!(bytes[56..60], 3u32.to_ne_bytes());
-        assert_eq!(PlantState::read_from_bytes(bytes).ok(), Some(state));
-        assert!(PlantState::read_from_bytes(&bytes[..63]).is_err());
+        assert_eq!(bytes[56..64], 0.125f64.to_ne_bytes());
+        assert_eq!(bytes[72..76], 3u32.to_ne_bytes());
+        let back = PlantState::read_from_bytes(bytes).expect("80 bytes");
+        assert_eq!(back.as_bytes(), bytes);
+        assert!(PlantState::read_from_bytes(&bytes[..79]).is_err());
         let status = PlantStatus {
             pid: 1,
             ticks: 5,

@@ -198,10 +198,8 @@ impl Config {
                 self.plant.actuator_u_max = 300.0;
             }
             Scenario::Encoder => {
-                self.plant.sensor = SensorConfig {
-                    encoder_counts_per_rev: 4096,
-                    rate_measured: false,
-                };
+                self.plant.sensor.encoder_counts_per_rev = 4096;
+                self.plant.sensor.rate_measured = false;
                 // The plant sends no rate: the controller estimates it from the angle
                 // (unless the configuration already chose an estimator), with the
                 // observer on the nominal model, whose filtered angle the law is given.
@@ -210,6 +208,42 @@ impl Config {
                     self.controller.rate_estimate.use_estimated_angle = true;
                 }
             }
+            Scenario::Balance => {
+                self.plant.initial_angle_rad = 3f64.to_radians();
+                self.reference.amplitude_rad = 0.0;
+                self.on_track(0.4);
+            }
+            Scenario::CartSquare => {
+                self.plant.initial_angle_rad = 0.0;
+                self.reference.amplitude_rad = 0.0;
+                self.reference.cart = CartReference {
+                    square_amplitude_m: 0.2,
+                    square_frequency_hz: 0.1,
+                };
+                self.on_track(0.4);
+            }
+            Scenario::PaperTrack => {
+                self.reference.amplitude_rad = 0.1;
+                self.reference.angular_frequency_rad_s = std::f64::consts::PI;
+                self.on_track(0.4);
+            }
+            Scenario::RigTrack => {
+                self.apply_scenario(Scenario::Rig);
+                self.run.scenario = Scenario::RigTrack;
+                self.reference.amplitude_rad = 0.1;
+                self.reference.angular_frequency_rad_s = std::f64::consts::PI;
+                self.on_track(0.5);
+            }
+        }
+    }
+
+    /// A track of ±`half_length_m` with the soft limit 0.1 m inside its ends, and the
+    /// cascade on the cart where the configuration chose no outer loop.
+    fn on_track(&mut self, half_length_m: f64) {
+        self.plant.track_half_length_m = half_length_m;
+        self.limits.cart_position_m = half_length_m - 0.1;
+        if self.controller.cart.kind == CartLoopKind::None {
+            self.controller.cart.kind = CartLoopKind::Cascade;
         }
     }
 

@@ -10,8 +10,8 @@ pub use afsmc_common::fuzzy::{paper_state_basis, paper_switching_basis, BasisSpe
 pub use afsmc_common::limits::StateLimits;
 pub use afsmc_common::realtime::RealtimeConfig;
 pub use afsmc_model::{
-    DisturbanceConfig, FallbackPolicy, PendulumParams, PlantSetup, RateEstimateConfig,
-    RateEstimatorKind, Reference, SensorConfig, SensorNoiseConfig,
+    CartLoopConfig, CartLoopKind, CartReference, DisturbanceConfig, FallbackPolicy, PendulumParams,
+    PlantSetup, RateEstimateConfig, RateEstimatorKind, Reference, SensorConfig, SensorNoiseConfig,
 };
 
 /// The whole configuration of a run.
@@ -106,11 +106,19 @@ pub enum Scenario {
     Rig,
     /// An angle encoder of 4096 counts per revolution and no rate measurement.
     Encoder,
+    /// On a ±0.4 m track: x1(0) = 3°, reference 0; the cart returns to the centre.
+    Balance,
+    /// On a ±0.4 m track: the cart follows a ±0.2 m square wave at 0.1 Hz, the pole up.
+    CartSquare,
+    /// On a ±0.4 m track: the paper's reference 0.1·sin(πt), the cart kept on the track.
+    PaperTrack,
+    /// `rig`'s masses and actuator limit on a ±0.5 m track, the paper's reference.
+    RigTrack,
 }
 
 impl Scenario {
     /// Every scenario.
-    pub const ALL: [Scenario; 8] = [
+    pub const ALL: [Scenario; 12] = [
         Scenario::Nominal,
         Scenario::Sine,
         Scenario::Step,
@@ -119,6 +127,18 @@ impl Scenario {
         Scenario::Pole,
         Scenario::Rig,
         Scenario::Encoder,
+        Scenario::Balance,
+        Scenario::CartSquare,
+        Scenario::PaperTrack,
+        Scenario::RigTrack,
+    ];
+
+    /// The four on a finite track, with the cart's outer loop.
+    pub const ON_TRACK: [Scenario; 4] = [
+        Scenario::Balance,
+        Scenario::CartSquare,
+        Scenario::PaperTrack,
+        Scenario::RigTrack,
     ];
 
     /// The five on the plant the paper's law was derived for (the nominal plant, its
@@ -142,6 +162,10 @@ impl Scenario {
             Scenario::Pole => "pole",
             Scenario::Rig => "rig",
             Scenario::Encoder => "encoder",
+            Scenario::Balance => "balance",
+            Scenario::CartSquare => "cart-square",
+            Scenario::PaperTrack => "paper-track",
+            Scenario::RigTrack => "rig-track",
         }
     }
 }
@@ -254,6 +278,8 @@ pub struct ControllerConfig {
     pub rate_estimate: RateEstimateConfig,
     pub afsmc: AfsmcConfig,
     pub smc: SmcConfig,
+    /// The cart's outer loop, which keeps the cart on its track.
+    pub cart: CartLoopConfig,
 }
 
 impl Default for ControllerConfig {
@@ -268,6 +294,7 @@ impl Default for ControllerConfig {
             rate_estimate: RateEstimateConfig::default(),
             afsmc: AfsmcConfig::default(),
             smc: SmcConfig::default(),
+            cart: CartLoopConfig::default(),
         }
     }
 }
@@ -465,6 +492,12 @@ pub struct PlantConfig {
     pub model: PendulumParams,
     pub initial_angle_rad: f64,
     pub initial_rate_rad_s: f64,
+    /// x3(0) (m) and x4(0) (m/s).
+    pub initial_cart_position_m: f64,
+    pub initial_cart_velocity_m_s: f64,
+    /// The track runs over ±this (m): the plant ends the run when |x3| passes it; 0: an
+    /// unlimited track.
+    pub track_half_length_m: f64,
     pub rk4_substeps: u32,
     pub disturbance: DisturbanceConfig,
     pub sensor_noise: SensorNoiseConfig,
@@ -482,6 +515,9 @@ impl Default for PlantConfig {
             model: PendulumParams::default(),
             initial_angle_rad: PI / 60.0,
             initial_rate_rad_s: 0.0,
+            initial_cart_position_m: 0.0,
+            initial_cart_velocity_m_s: 0.0,
+            track_half_length_m: 0.0,
             rk4_substeps: 1,
             disturbance: DisturbanceConfig::None,
             sensor_noise: SensorNoiseConfig::default(),
@@ -548,6 +584,9 @@ impl PlantConfig {
             model: self.model,
             initial_angle_rad: self.initial_angle_rad,
             initial_rate_rad_s: self.initial_rate_rad_s,
+            initial_cart_position_m: self.initial_cart_position_m,
+            initial_cart_velocity_m_s: self.initial_cart_velocity_m_s,
+            track_half_length_m: self.track_half_length_m,
             rk4_substeps: self.rk4_substeps,
             disturbance: self.disturbance,
             sensor_noise: self.sensor_noise,

@@ -270,6 +270,7 @@ impl Config {
             ),
         );
         check_model(&mut check, "plant.model", &p.model);
+        check_cart(&mut check, self);
         check(
             non_negative(p.actuator_u_max),
             "plant.actuator-u-max",
@@ -623,6 +624,10 @@ fn floats(config: &Config) -> Vec<(String, f64)> {
     out
 }
 
+fn non_negative(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
+}
+
 fn check_model(check: &mut impl FnMut(bool, &str, String, &str), prefix: &str, m: &PendulumParams) {
     for (name, v) in [
         ("gravity-m-s2", m.gravity_m_s2),
@@ -637,4 +642,111 @@ fn check_model(check: &mut impl FnMut(bool, &str, String, &str), prefix: &str, m
             "a finite number > 0",
         );
     }
+    for (name, v) in [
+        ("cart-friction-n-s-m", m.cart_friction_n_s_m),
+        ("pivot-friction-n-m-s", m.pivot_friction_n_m_s),
+    ] {
+        check(
+            non_negative(v),
+            &format!("{prefix}.{name}"),
+            v.to_string(),
+            "a finite friction >= 0 (0: none)",
+        );
+    }
+}
+
+/// The cart's keys: the track and its soft limit, the outer loop's gains, and the
+/// refusal of a law that ignores the cart on a finite track.
+fn check_cart(check: &mut impl FnMut(bool, &str, String, &str), config: &Config) {
+    let p = &config.plant;
+    let cart = &config.controller.cart;
+    let soft = config.limits.cart_position_m;
+    let track = p.track_half_length_m;
+    check(
+        non_negative(track),
+        "plant.track-half-length-m",
+        track.to_string(),
+        "a finite half-length in m >= 0 (0: an unlimited track)",
+    );
+    check(
+        non_negative(soft) && (track == 0.0 || soft < track),
+        "limits.cart-position-m",
+        soft.to_string(),
+        &format!(
+            "a finite position in m >= 0 (0: none), inside the track's end \
+             plant.track-half-length-m = {track}"
+        ),
+    );
+    for (name, v) in [
+        ("initial-cart-position-m", p.initial_cart_position_m),
+        ("initial-cart-velocity-m-s", p.initial_cart_velocity_m_s),
+    ] {
+        check(
+            v.is_finite(),
+            &format!("plant.{name}"),
+            v.to_string(),
+            "a finite number",
+        );
+    }
+    check(
+        track == 0.0 || p.initial_cart_position_m.abs() < track,
+        "plant.initial-cart-position-m",
+        p.initial_cart_position_m.to_string(),
+        &format!("a position on the track, within ±plant.track-half-length-m = {track}"),
+    );
+    for (name, v) in [
+        ("position-gain", cart.position_gain),
+        ("velocity-gain", cart.velocity_gain),
+        ("filter-rad-s", cart.filter_rad_s),
+        ("max-angle-shift-rad", cart.max_angle_shift_rad),
+        ("velocity-estimate-rad-s", cart.velocity_estimate_rad_s),
+        ("gravity-m-s2", cart.gravity_m_s2),
+        ("pole-half-length-m", cart.pole_half_length_m),
+    ] {
+        check(
+            v.is_finite() && v > 0.0,
+            &format!("controller.cart.{name}"),
+            v.to_string(),
+            "a finite number > 0",
+        );
+    }
+    check(
+        cart.max_angle_shift_rad < config.limits.max_angle_rad,
+        "controller.cart.max-angle-shift-rad",
+        cart.max_angle_shift_rad.to_string(),
+        "an angle below limits.max-angle-rad",
+    );
+    // The filter is stepped by forward Euler once a period: stable for ω·T < 1.
+    check(
+        cart.filter_rad_s * config.period_s() < 0.5
+            && cart.velocity_estimate_rad_s * config.period_s() < 0.5,
+        "controller.cart.filter-rad-s",
+        cart.filter_rad_s.to_string(),
+        "below 0.5/T (and so controller.cart.velocity-estimate-rad-s): both are stepped \
+         once a period",
+    );
+    let r = &config.reference.cart;
+    check(
+        r.square_amplitude_m.is_finite() && (track == 0.0 || r.square_amplitude_m.abs() < track),
+        "reference.cart.square-amplitude-m",
+        r.square_amplitude_m.to_string(),
+        &format!("a finite position on the track (±{track} m)"),
+    );
+    check(
+        non_negative(r.square_frequency_hz),
+        "reference.cart.square-frequency-hz",
+        r.square_frequency_hz.to_string(),
+        "a finite frequency >= 0",
+    );
+    check(
+        track == 0.0 || cart.kind != CartLoopKind::None || cart.allow_cart_blind,
+        "controller.cart.kind",
+        "\"none\"".into(),
+        &format!(
+            "an outer loop on the cart (\"cascade\" or \"decoupled\") with a finite track \
+             (plant.track-half-length-m = {track}): a law that ignores the cart drives it into \
+             the end of the track on most references; set controller.cart.allow-cart-blind = \
+             true to run it anyway"
+        ),
+    );
 }

@@ -35,14 +35,7 @@ fn trajectory(config: &Config) -> Vec<Observation> {
         &mut plant,
         &mut control,
         &AtomicBool::new(false),
-        |s, _, _| {
-            observations.push(Observation {
-                k: s.k,
-                t: s.t,
-                x1: s.x[0],
-                x2: s.x[1],
-            })
-        },
+        |s, _, _| observations.push(Observation::angle(s.k, s.t, s.x[0], s.x[1])),
     );
     assert_eq!(end, LoopEnd::Completed, "the pendulum fell");
     observations

@@ -19,7 +19,7 @@ use afsmc_common::wire::{
     ControlInput, ControllerStatus, ControllerTelemetry, PlantState, WIRE_VERSION,
 };
 use afsmc_config::{AfterSafeState, Config, Mode};
-use afsmc_model::{ControlTick, Controller, Observation};
+use afsmc_model::{ControlTick, Controller, Observation, Sensed};
 
 use crate::checkpoint::{self, Checkpointer, Snapshot};
 use crate::law::{AnyController, BuildError, LiveParams};
@@ -256,7 +256,7 @@ pub fn run(
             announced_end = (sample.flags & flags::LAST_TICK != 0).then_some(sample.epoch);
         }
         let observation = if sample.wire_version == WIRE_VERSION && period_ok {
-            tick.validate(sample.seq, sample.x1_rad, sample.x2_rad_s)
+            tick.validate_sensed(sample.seq, &Sensed::of_state(&sample))
         } else {
             None
         };
@@ -360,6 +360,9 @@ pub fn run(
             f_hat: f64::NAN,
             g_hat: f64::NAN,
             h_hat: f64::NAN,
+            x3_m: f64::NAN,
+            x4_m_s: f64::NAN,
+            x3d_m: f64::NAN,
             compute_ns: 0,
             state_age_ns: wake_ns.saturating_sub(sample.publish_ns),
             flags: flags::REJECTED_STATE,
@@ -419,6 +422,9 @@ pub fn run(
             row.f_hat = out.f_hat;
             row.g_hat = out.g_hat;
             row.h_hat = out.h_hat;
+            row.x3_m = out.cart.x3_m;
+            row.x4_m_s = out.cart.x4_m_s;
+            row.x3d_m = out.cart.target_m;
             row.compute_ns = compute_ns;
         } else {
             status.rejected += 1;

@@ -4,7 +4,9 @@
 use afsmc_common::flags;
 use afsmc_common::fuzzy::{Basis, BasisError, FuzzyBasis, Normalisation, MAX_RULES};
 use afsmc_config::{AfsmcConfig, Config, ControllerKind, SmcConfig};
-use afsmc_model::{CommandLimits, ControlTick, PendulumParams, Reference};
+use afsmc_model::{
+    CartLoopConfig, CartSeen, CommandLimits, ControlTick, PendulumParams, Reference,
+};
 pub use afsmc_model::{ControlOutput, Controller, Observation};
 
 /// Surface quantities shared by every law.
@@ -17,8 +19,10 @@ struct Surface {
     s: f64,
 }
 
+/// Eq. (7) on the angle's reference at this tick: the law's own, shifted by the cart's
+/// outer loop where one acts.
 fn sliding_surface(reference: &Reference, k1: f64, obs: &Observation) -> Surface {
-    let r = reference.at(obs.t);
+    let r = obs.angle_reference(reference);
     let e = r.xd - obs.x1;
     let e_dot = r.xd_dot - obs.x2;
     Surface {
@@ -355,6 +359,7 @@ impl Afsmc {
             h_hat,
             g_used,
             flags: flag_bits,
+            cart: CartSeen::NOT_SEEN,
         }
     }
 }
@@ -432,6 +437,7 @@ impl Controller for Smc {
             } else {
                 flags::NON_FINITE_CONTROL
             },
+            cart: CartSeen::NOT_SEEN,
         }
     }
 }
@@ -466,7 +472,12 @@ pub fn control_tick(config: &Config) -> Result<ControlTick<AnyController>, Build
     )
     .with_command_limits(command_limits(config))
     .with_actuation_delay(config.timing.delay_ticks)
-    .with_rate_estimate(config.controller.rate_estimate))
+    .with_rate_estimate(config.controller.rate_estimate)
+    .with_cart_loop(
+        config.controller.cart,
+        config.reference,
+        config.limits.cart_position_m,
+    ))
 }
 
 /// The values of the live keys (afsmc_config::live) that the controller's half of the
@@ -481,6 +492,7 @@ pub struct LiveParams {
     eta: f64,
     boundary_layer: f64,
     command: CommandLimits,
+    cart: CartLoopConfig,
     /// The watchdog (ns) and the safe value, which the daemon reads.
     pub watchdog_ns: u64,
     pub safe_u: f64,
@@ -495,6 +507,7 @@ impl LiveParams {
             eta: config.controller.smc.eta,
             boundary_layer: config.controller.smc.boundary_layer,
             command: command_limits(config),
+            cart: config.controller.cart,
             watchdog_ns: config.timing.watchdog_ns,
             safe_u: config.controller.safe_u,
         }
@@ -508,6 +521,7 @@ impl LiveParams {
     /// Puts these values in force from the next step on.
     pub fn apply(&self, tick: &mut ControlTick<AnyController>) {
         tick.set_command_limits(self.command);
+        tick.set_cart_loop(self.cart, self.reference);
         match tick.law_mut() {
             AnyController::Afsmc(a) => {
                 a.reference = self.reference;
@@ -589,12 +603,7 @@ mod tests {
         let config = Config::layered(Some("paper"), None).unwrap();
         let mut c = Afsmc::new(&config).unwrap();
         let x1 = PI / 60.0;
-        let out = c.step(&Observation {
-            k: 0,
-            t: 0.0,
-            x1,
-            x2: 0.0,
-        });
+        let out = c.step(&Observation::angle(0, 0.0, x1, 0.0));
         // xd = 0, xd' = 0.1π, xd'' = 0; e = −π/60, ė = 0.1π; s = −(5e + ė) = π/12 − 0.1π.
         let e = -x1;
         let e_dot = 0.1 * PI;
@@ -658,12 +667,7 @@ mod tests {
     fn book_offsets_enter_g_hat() {
         let config = Config::default();
         let mut c = Afsmc::new(&config).unwrap();
-        let out = c.step(&Observation {
-            k: 0,
-            t: 0.0,
-            x1: 0.0,
-            x2: 0.0,
-        });
+        let out = c.step(&Observation::angle(0, 0.0, 0.0, 0.0));
         let mut xi = Basis::zeros();
         FuzzyBasis::compile(&config.fuzzy.state_basis, 2)
             .unwrap()
@@ -678,12 +682,7 @@ mod tests {
         config.controller.afsmc.saturation = true;
         config.controller.afsmc.theta_init = 0.01; // ĝ = 0.01 < g-min = 0.05
         let mut c = Afsmc::new(&config).unwrap();
-        let out = c.step(&Observation {
-            k: 0,
-            t: 0.0,
-            x1: 0.05,
-            x2: 0.0,
-        });
+        let out = c.step(&Observation::angle(0, 0.0, 0.05, 0.0));
         assert!(out.flags & flags::PROJECTION != 0);
         assert!(out.u.abs() <= 50.0);
         assert!(
@@ -744,23 +743,13 @@ mod tests {
     fn smc_inverts_the_nominal_model() {
         let config = Config::default();
         let mut c = Smc::new(&config, false);
-        let out = c.step(&Observation {
-            k: 0,
-            t: 0.0,
-            x1: 0.0,
-            x2: 0.0,
-        });
+        let out = c.step(&Observation::angle(0, 0.0, 0.0, 0.0));
         let (f, g) = PendulumParams::default().f_and_g(0.0, 0.0);
         // e = 0, ė = 0.1, s = −0.1 < 0: sgn = −1.
         let u = (-f + 0.0 + 3.0 * 0.1 + 1.0) / g;
         assert!((out.u - u).abs() < 1e-12);
         let mut b = Smc::new(&config, true);
-        let out = b.step(&Observation {
-            k: 0,
-            t: 0.0,
-            x1: 0.0,
-            x2: 0.0,
-        });
+        let out = b.step(&Observation::angle(0, 0.0, 0.0, 0.0));
         // |s| = 0.1 > Φ = 0.05: sat = −1, same as sgn.
         assert!((out.u - u).abs() < 1e-12);
     }

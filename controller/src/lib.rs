@@ -14,7 +14,7 @@
 //! use afsmc_controller::{AnyController, Controller, Observation};
 //! let config = Config::default();
 //! let mut law = AnyController::from_config(&config).unwrap();
-//! let out = law.step(&Observation { k: 0, t: 0.0, x1: 0.05, x2: 0.0 });
+//! let out = law.step(&Observation::angle(0, 0.0, 0.05, 0.0));
 //! assert!(out.u.is_finite());
 //! ```
 

@@ -19,8 +19,10 @@ use afsmc_config::Config;
 
 use crate::law::LiveParams;
 
-/// What the loop does at a tick boundary.
+/// What the loop does at a tick boundary. Copied through a fixed-capacity stage, never
+/// boxed: boxing would allocate in the operator's thread and free in the loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)]
 pub enum Action {
     /// New values of the live keys.
     Retune(LiveParams),

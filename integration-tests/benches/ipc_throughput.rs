@@ -183,6 +183,8 @@ fn ping(instance: &str, seconds: f64) -> Bare {
             t_s: 0.0,
             x1_rad: 0.0,
             x2_rad_s: 0.0,
+            x3_m: f64::NAN,
+            x4_m_s: f64::NAN,
             flags: 0,
             wire_version: WIRE_VERSION,
         };
@@ -220,6 +222,8 @@ fn ping(instance: &str, seconds: f64) -> Bare {
         t_s: 0.0,
         x1_rad: 0.0,
         x2_rad_s: 0.0,
+        x3_m: f64::NAN,
+        x4_m_s: f64::NAN,
         flags: 0,
         wire_version: WIRE_VERSION,
     };

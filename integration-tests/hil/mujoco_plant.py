@@ -16,8 +16,10 @@ timing.delay-ticks, timing.fallback and plant.actuator-u-max act in plant.py's l
 for the paper's plant. The angle is the project's x1: the pole's angle from upright (rad),
 positive where a positive u (force on the cart, N) accelerates it, as in eqs. (29)-(31).
 The pole is a uniform rod of length 2l (inertia m·l²/3 about its centre, as the 4/3 of
-eq. (30) assumes), the cart a point mass on a frictionless rail of unlimited travel, no
-damping, no contact. Disturbances, sensor noise and the sensor model are not simulated
+eq. (30) assumes), the cart a point mass on a rail: unlimited, or with end stops 1 cm
+beyond plant.track-half-length-m; the joints' damping is plant.model's cart and pivot
+friction (0 by default), no contact. The cart's x3 is the slide's position turned around
+(the project's u is −force). Disturbances, sensor noise and the sensor model are not simulated
 here: a configuration that asks for them is refused (exit 2).
 """
 
@@ -41,11 +43,17 @@ SUBSTEPS = 10
 SLIDE, HINGE = 0, 1  # qpos / qvel indices of the two joints
 
 
-def mjcf(model, substep_s):
+def mjcf(model, substep_s, track_half_length_m=0.0):
     """The cart-pole as MJCF. Masses and inertias are given, not derived from the geoms
-    (which are only for a viewer and collide with nothing)."""
+    (which are only for a viewer and collide with nothing). With a finite track the slide
+    joint's range is the track with its end stops 1 cm beyond the ends, so that the run
+    ends at the track's end (plant.py's loop, TRACK_END) before the stop holds the cart."""
     m, mc, l, g0 = (model["pole-mass-kg"], model["cart-mass-kg"], model["half-length-m"],
                     model["gravity-m-s2"])
+    bc, bp = model.get("cart-friction-n-s-m", 0.0), model.get("pivot-friction-n-m-s", 0.0)
+    stop = track_half_length_m + 0.01
+    slide_range = (f'limited="true" range="{-stop!r} {stop!r}"'
+                   if track_half_length_m > 0 else 'limited="false"')
     rod = m * l * l / 3.0  # a uniform rod of length 2l about its centre
     # The hinge's axis is -y: a positive angle tips the pole towards -x, so a force +x on
     # the cart (u > 0) raises the angle's acceleration, as g(x) > 0 in eq. (31).
@@ -57,11 +65,11 @@ def mjcf(model, substep_s):
   <default><geom contype="0" conaffinity="0"/></default>
   <worldbody>
     <body name="cart">
-      <joint name="slide" type="slide" axis="1 0 0" damping="0"/>
+      <joint name="slide" type="slide" axis="1 0 0" damping="{bc!r}" {slide_range}/>
       <inertial pos="0 0 0" mass="{mc!r}" diaginertia="1e-3 1e-3 1e-3"/>
       <geom type="box" size="0.2 0.1 0.05"/>
       <body name="pole">
-        <joint name="hinge" type="hinge" axis="0 -1 0" damping="0"/>
+        <joint name="hinge" type="hinge" axis="0 -1 0" damping="{bp!r}"/>
         <inertial pos="0 0 {l!r}" mass="{m!r}" diaginertia="{rod!r} {rod!r} 1e-9"/>
         <geom type="capsule" fromto="0 0 0 0 0 {2 * l!r}" size="0.01"/>
       </body>
@@ -99,11 +107,14 @@ class CartPole:
         del seed  # nothing random here
         self.period_ns, self.k = period_ns, 0
         self.model = mujoco.MjModel.from_xml_string(
-            mjcf(plant_cfg["model"], period_ns / 1e9 / SUBSTEPS))
+            mjcf(plant_cfg["model"], period_ns / 1e9 / SUBSTEPS,
+                 plant_cfg.get("track-half-length-m", 0.0)))
         self.data = mujoco.MjData(self.model)
         self.probe = mujoco.MjData(self.model)  # for f and g, without touching the run
         self.data.qpos[HINGE] = plant_cfg["initial-angle-rad"]
         self.data.qvel[HINGE] = plant_cfg["initial-rate-rad-s"]
+        self.data.qpos[SLIDE] = -plant_cfg.get("initial-cart-position-m", 0.0)
+        self.data.qvel[SLIDE] = -plant_cfg.get("initial-cart-velocity-m-s", 0.0)
         mujoco.mj_forward(self.model, self.data)
 
     @property
@@ -113,6 +124,13 @@ class CartPole:
     @property
     def x2(self):
         return float(self.data.qvel[HINGE])
+
+    @property
+    def cart(self):
+        """The cart's position x3 (m) and velocity x4 (m/s): the slide joint's, turned
+        around. MuJoCo's force pushes the cart +x for u > 0, the project's u is −force
+        (docs/control-problem.md, "The cart on its track")."""
+        return -float(self.data.qpos[SLIDE]), -float(self.data.qvel[SLIDE])
 
     def f_and_g(self):
         """The pole's angular acceleration at u = 0 (f) and its gain per newton (g), as

@@ -38,45 +38,46 @@ import tomllib
 import iceoryx2 as iox2
 
 # --- docs/wire.md §3: the messages, byte for byte -------------------------------------
-WIRE_VERSION = 2
+WIRE_VERSION = 3
 U32, U64, I64, F64 = ctypes.c_uint32, ctypes.c_uint64, ctypes.c_int64, ctypes.c_double
 
 
 class PlantState(ctypes.Structure):
-    """afsmc/PlantState/v2 (§3.1): one per published tick, from the plant."""
+    """afsmc/PlantState/v3 (§3.1): one per published tick, from the plant."""
     _fields_ = [("epoch", U64), ("seq", U64), ("period_ns", U64), ("publish_ns", U64),
-                ("t_s", F64), ("x1_rad", F64), ("x2_rad_s", F64),
+                ("t_s", F64), ("x1_rad", F64), ("x2_rad_s", F64), ("x3_m", F64), ("x4_m_s", F64),
                 ("flags", U32), ("wire_version", U32)]
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantState/v2"
+        return "afsmc/PlantState/v3"
 
 
 class ControlInput(ctypes.Structure):
-    """afsmc/ControlInput/v2 (§3.2): the controller's answer to one state."""
+    """afsmc/ControlInput/v3 (§3.2): the controller's answer to one state."""
     _fields_ = [("epoch", U64), ("seq", U64), ("state_publish_ns", U64), ("publish_ns", U64),
                 ("u", F64), ("flags", U32), ("wire_version", U32)]
 
     @staticmethod
     def type_name():
-        return "afsmc/ControlInput/v2"
+        return "afsmc/ControlInput/v3"
 
 
 class PlantTelemetry(ctypes.Structure):
-    """afsmc/PlantTelemetry/v2 (§3.4): what only the plant knows, one row per tick."""
+    """afsmc/PlantTelemetry/v3 (§3.4): what only the plant knows, one row per tick."""
     _fields_ = [("epoch", U64), ("seq", U64), ("t_s", F64), ("x1_rad", F64),
-                ("x2_rad_s", F64), ("f", F64), ("g", F64), ("d", F64), ("u_applied", F64),
+                ("x2_rad_s", F64), ("x3_m", F64), ("x4_m_s", F64),
+                ("f", F64), ("g", F64), ("d", F64), ("u_applied", F64),
                 ("u_received", F64), ("round_trip_ns", U64), ("lateness_ns", I64),
                 ("flags", U32), ("wire_version", U32)]
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantTelemetry/v2"
+        return "afsmc/PlantTelemetry/v3"
 
 
 class PlantStatus(ctypes.Structure):
-    """afsmc/PlantStatus/v2 (§3.6): the plant's counters, every second and at exit."""
+    """afsmc/PlantStatus/v3 (§3.6): the plant's counters, every second and at exit."""
     _fields_ = [("pid", U32), ("wire_version", U32), ("final_status", U32), ("foreign_controls", U32),
                 ("epoch", U64), ("ticks", U64), ("deadline_misses", U64),
                 ("skipped_ticks", U64), ("duplicate_controls", U64), ("late_controls", U64),
@@ -87,11 +88,11 @@ class PlantStatus(ctypes.Structure):
 
     @staticmethod
     def type_name():
-        return "afsmc/PlantStatus/v2"
+        return "afsmc/PlantStatus/v3"
 
 
 # iceoryx2 compares type name, size and alignment; a wrong field would fail here first.
-for message, size in [(PlantState, 64), (ControlInput, 48), (PlantTelemetry, 104),
+for message, size in [(PlantState, 80), (ControlInput, 48), (PlantTelemetry, 120),
                       (PlantStatus, 128)]:
     assert ctypes.sizeof(message) == size and ctypes.alignment(message) == 8, message
 
@@ -99,6 +100,9 @@ for message, size in [(PlantState, 64), (ControlInput, 48), (PlantTelemetry, 104
 SAFE_STATE, REJECTED_STATE, WARMUP_ANSWER = 1 << 0, 1 << 5, 1 << 7
 DEADLINE_MISS, CONTROL_REFUSED, FALLEN = 1 << 16, 1 << 17, 1 << 18
 LAST_TICK = 1 << 24  # §4: on the state of the run's last tick (§5.8)
+CART_POSITION_MEASURED = 1 << 25  # §4, on a state: x3_m holds the cart's position
+CART_VELOCITY_MEASURED = 1 << 26  # §4, on a state: x4_m_s holds the cart's velocity
+TRACK_END = 1 << 27  # §4: |x3| passed plant.track-half-length-m; the run ends here
 SKIPPED_TICK, INJECTED_FAULT, ACTUATOR_LIMITED = 1 << 19, 1 << 20, 1 << 21
 
 # §1–2: the iceoryx2 configuration and the options of every service.
@@ -240,11 +244,12 @@ class Ports:
             missing.append("the launcher's telemetry subscriber")
         return missing
 
-    def publish_state(self, seq, t_s, x1, x2, flags=0):
-        """§5.2 step 2: the state, then its notification; returns the publish time."""
+    def publish_state(self, seq, t_s, x1, x2, flags=0, cart=(math.nan, math.nan)):
+        """§5.2 step 2: the state (with the cart's x3, x4 where measured), then its
+        notification; returns the publish time."""
         published = now_ns()
         self.state.send_copy(PlantState(self.epoch, seq, self.period_ns, published, t_s,
-                                        x1, x2, flags, WIRE_VERSION))
+                                        x1, x2, cart[0], cart[1], flags, WIRE_VERSION))
         self.state_notifier.notify()
         return published
 
@@ -352,6 +357,12 @@ class Pendulum:
         self.g0, self.m = m["gravity-m-s2"], m["pole-mass-kg"]
         self.mc, self.l = m["cart-mass-kg"], m["half-length-m"]
         self.x1, self.x2 = plant["initial-angle-rad"], plant["initial-rate-rad-s"]
+        # The cart (x3 m, x4 m/s) on a frictionless track, integrated in the same stages.
+        self.x3 = plant.get("initial-cart-position-m", 0.0)
+        self.x4 = plant.get("initial-cart-velocity-m-s", 0.0)
+        if m.get("cart-friction-n-s-m", 0.0) or m.get("pivot-friction-n-m-s", 0.0):
+            raise Failed("this reference plant simulates no friction "
+                         "(plant.model.cart-friction-n-s-m, pivot-friction-n-m-s): use plant-sim")
         self.k, self.period_ns, self.substeps = 0, period_ns, plant["rk4-substeps"]
         self.dist = plant["disturbance"]
         self.noise = plant["sensor-noise"]
@@ -372,6 +383,16 @@ class Pendulum:
         s = self.l * (4.0 / 3.0 - self.m * cos * cos / total)
         f = (self.g0 * sin - self.m * self.l * x2 * x2 * cos * sin / total) / s
         return f, (cos / total) / s
+
+    def cart_acceleration(self, sin, cos, x2, a2, x4, u):
+        """x4' = (−u + m·l·(x2²·sin x1 − x2'·cos x1) − bc·x4)/(mc + m), bc = 0."""
+        total = self.mc + self.m
+        ml = self.m * self.l
+        return (-u + ml * (x2 * x2 * sin - a2 * cos) - 0.0 * x4) / total
+
+    @property
+    def cart(self):
+        return self.x3, self.x4
 
     def d(self, t):
         kind = self.dist["kind"]
@@ -403,6 +424,8 @@ class Pendulum:
 
         h = self.period_ns / 1e9 / self.substeps
         t0, x1, x2 = self.k * self.period_ns / 1e9, self.x1, self.x2
+        x3, x4 = self.x3, self.x4
+        cart = self.cart_acceleration
         for i in range(self.substeps):
             t = t0 + i * h
             sin, cos = math.sin(x1), math.cos(x1)
@@ -411,15 +434,25 @@ class Pendulum:
             def near(at):
                 return sin_cos_near(sin, cos, x1, at)
             a1, b1 = rate(sin, cos, x2, t)
-            s2 = x1 + a1 * (h / 2)
-            a2, b2 = rate(*near(s2), x2 + b1 * (h / 2), t + h / 2)
-            s3 = x1 + a2 * (h / 2)
-            a3, b3 = rate(*near(s3), x2 + b2 * (h / 2), t + h / 2)
-            s4 = x1 + a3 * h
-            a4, b4 = rate(*near(s4), x2 + b3 * h, t + h)
+            c1 = cart(sin, cos, x2, b1, x4, u)
+            s2, r2, v2 = x1 + a1 * (h / 2), x2 + b1 * (h / 2), x4 + c1 * (h / 2)
+            sc2 = near(s2)
+            a2, b2 = rate(*sc2, r2, t + h / 2)
+            c2 = cart(*sc2, r2, b2, v2, u)
+            s3, r3, v3 = x1 + a2 * (h / 2), x2 + b2 * (h / 2), x4 + c2 * (h / 2)
+            sc3 = near(s3)
+            a3, b3 = rate(*sc3, r3, t + h / 2)
+            c3 = cart(*sc3, r3, b3, v3, u)
+            s4, r4, v4 = x1 + a3 * h, x2 + b3 * h, x4 + c3 * h
+            sc4 = near(s4)
+            a4, b4 = rate(*sc4, r4, t + h)
+            c4 = cart(*sc4, r4, b4, v4, u)
             x1 += (a1 + a2 * 2 + a3 * 2 + a4) * (h / 6)
             x2 += (b1 + b2 * 2 + b3 * 2 + b4) * (h / 6)
+            x3 += (x4 + v2 * 2 + v3 * 2 + v4) * (h / 6)
+            x4 += (c1 + c2 * 2 + c3 * 2 + c4) * (h / 6)
         self.x1, self.x2, self.k = x1, x2, self.k + 1
+        self.x3, self.x4 = x3, x4
 
 
 NEAR_MAX_RAD = 1.0 / 64.0
@@ -482,6 +515,9 @@ def run(config, instance, stop, make_plant=None):
     ticks = math.floor(run_cfg["duration-s"] * 1e9 / period_ns + 0.5)
     lockstep_timeout_ns = timing["lockstep-timeout-ms"] * 1_000_000
     fallen_angle = config["limits"]["fallen-angle-rad"]
+    # The track's end (0: unlimited) and which of the cart's values the sensors give.
+    track_end = config["plant"].get("track-half-length-m", 0.0)
+    sensor = config["plant"].get("sensor", {})
     epoch = (time.time_ns() ^ (os.getpid() << 48)) & (2**64 - 1)  # §5.6: new at every start
 
     ports = Ports(instance, epoch, period_ns)
@@ -515,7 +551,8 @@ def run(config, instance, stop, make_plant=None):
                 c["wrong_version"], n["lost_telemetry"], n["dropped"], n["corrupted"], 0, 0))
 
         def telemetry(k, t, f, g, d, u, answer, rtt, lateness, flags, wait):
-            row = PlantTelemetry(epoch, k, t, plant.x1, plant.x2, f, g, d, u,
+            x3, x4 = getattr(plant, "cart", (math.nan, math.nan))
+            row = PlantTelemetry(epoch, k, t, plant.x1, plant.x2, x3, x4, f, g, d, u,
                                  math.nan if answer is None else answer, rtt, lateness,
                                  flags, WIRE_VERSION)
             if not ports.publish_telemetry(row, wait, lockstep_timeout_ns, stop):
@@ -553,9 +590,17 @@ def run(config, instance, stop, make_plant=None):
             answer, rtt = None, 0
             if not dropped:  # §5.2 steps 2–3
                 # §5.8: the last tick (N, or the pendulum has fallen) is announced on its state.
-                last = k == ticks or not abs(plant.x1) <= fallen_angle
-                published = ports.publish_state(k, t, math.nan if corrupted else x1m, x2m,
-                                                LAST_TICK if last else 0)
+                x3, x4 = getattr(plant, "cart", (math.nan, math.nan))
+                off_end = bool(track_end) and not abs(x3) <= track_end
+                last = k == ticks or not abs(plant.x1) <= fallen_angle or off_end
+                cart_bits = ((CART_POSITION_MEASURED if sensor.get("cart-position-measured", True) else 0)
+                             | (CART_VELOCITY_MEASURED if sensor.get("cart-velocity-measured", True) else 0)
+                             if not math.isnan(x3) else 0)
+                published = ports.publish_state(
+                    k, t, math.nan if corrupted else x1m, x2m,
+                    (LAST_TICK if last else 0) | cart_bits,
+                    (x3 if cart_bits & CART_POSITION_MEASURED else math.nan,
+                     x4 if cart_bits & CART_VELOCITY_MEASURED else math.nan))
                 if lockstep:
                     answer, rtt = ports.take_control(k, published + lockstep_timeout_ns, stop)
                 elif timing["delay-ticks"] == 0:
@@ -569,13 +614,20 @@ def run(config, instance, stop, make_plant=None):
             u, flags = actuation.limit(u, flags)
             n["misses"] += bool(flags & DEADLINE_MISS)
             fallen = not abs(plant.x1) <= fallen_angle
+            x3 = getattr(plant, "cart", (math.nan, math.nan))[0]
+            off_track = bool(track_end) and not fallen and not abs(x3) <= track_end
             flags |= (INJECTED_FAULT if dropped or corrupted or stalled else 0)
-            flags |= (FALLEN if fallen else 0)
+            flags |= (FALLEN if fallen else 0) | (TRACK_END if off_track else 0)
             telemetry(k, t, f, g, d, u, answer, rtt, lateness, flags, lockstep)  # step 5
             if fallen:
                 log("error", f"the pendulum fell at tick {k}: |x1| = {abs(plant.x1)} rad "
                              "passed limits.fallen-angle-rad")
                 k += 1  # tick k ran: k + 1 ticks
+                break
+            if off_track:
+                log("error", f"the cart reached the end of its track at tick {k}: |x3| = "
+                             f"{abs(x3)} m passed plant.track-half-length-m")
+                k += 1
                 break
             if k < ticks:
                 plant.advance(u)  # step 6

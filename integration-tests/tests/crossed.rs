@@ -238,6 +238,8 @@ fn forged_row(seq: u64) -> PlantTelemetry {
         t_s: seq as f64 / 1000.0,
         x1_rad: 3.0,
         x2_rad_s: 0.0,
+        x3_m: f64::NAN,
+        x4_m_s: f64::NAN,
         f: 0.0,
         g: 1.0,
         d: 0.0,

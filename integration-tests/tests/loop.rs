@@ -70,7 +70,7 @@ fn inprocess_reports_follow_the_spec_for_both_profiles() {
             &[],
         );
         let r = report(&dir);
-        assert_eq!(r["schema"], "afsmc-report/3");
+        assert_eq!(r["schema"], "afsmc-report/4");
         assert_eq!(r["complete"], true);
         assert_eq!(r["profile"], profile);
         assert_eq!(r["ticks"], 20001, "the ticks that ran, k = 0..=N");
@@ -84,7 +84,7 @@ fn inprocess_reports_follow_the_spec_for_both_profiles() {
         let lines = telemetry_lines(&dir);
         assert_eq!(
             lines[0],
-            "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags"
+            "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags,x3,x4,x3d"
         );
         assert_eq!(lines.len(), 20002, "N + 1 rows and the header");
         for (key, ticks) in [("itse_10s", 10_000), ("itse_20s", 20_000)] {

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use integration_tests::{bin, instance, scratch, Guard};
 
-const HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags";
+const HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags,x3,x4,x3d";
 
 /// The rows of a telemetry.csv cut anywhere: every whole line after the header, checked
 /// to have 16 fields and consecutive k; a last line without its newline is left out.
@@ -143,7 +143,7 @@ fn a_killed_launcher_leaves_every_row_up_to_its_last_flush() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
             .expect("report.json is whole JSON");
-    assert_eq!(report["schema"], "afsmc-report/3");
+    assert_eq!(report["schema"], "afsmc-report/4");
     assert_eq!(
         report["complete"], false,
         "a killed run's report is incomplete"

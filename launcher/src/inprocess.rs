@@ -115,10 +115,11 @@ pub fn run_inprocess_streaming(
             }
         },
         |sample, answer, settled| {
-            // The law computed xd at this tick's t from the same reference: re-use it.
+            // The law computed xd at this tick's t from the same reference: re-use it
+            // (unless the cart's outer loop shifted it: the row's xd is the reference's).
             let xd = match answer {
-                Some(o) => o.xd,
-                None => reference.get().at(sample.t).xd,
+                Some(o) if o.cart.target_m.is_nan() => o.xd,
+                _ => reference.get().at(sample.t).xd,
             };
             let mut operator_bit = 0;
             if let Some((from, to)) = changed.take() {
@@ -143,6 +144,7 @@ pub fn run_inprocess_streaming(
                     f_hat: o.f_hat,
                     g_hat: o.g_hat,
                     h_hat: o.h_hat,
+                    x3d: o.cart.target_m,
                 }),
                 u_applied: settled.applied.u,
                 f: sample.f,
@@ -150,6 +152,8 @@ pub fn run_inprocess_streaming(
                 flags: ControlTick::<AnyController>::flags_of(answer)
                     | settled.flags
                     | operator_bit,
+                x3: sample.cart[0],
+                x4: sample.cart[1],
             };
             faults.count_row(&row);
             if !on_row(&row) {
@@ -174,6 +178,8 @@ pub fn run_inprocess_streaming(
     let (fallen_at, interrupted) = match end {
         LoopEnd::Completed => (None, false),
         LoopEnd::Fallen(k) => (Some(k), false),
+        // The row is flagged TRACK_END: the report says so from the rows.
+        LoopEnd::TrackEnd(_) => (None, false),
         LoopEnd::Interrupted(_) if halted => (None, false),
         LoopEnd::Interrupted(k) => {
             faults.event(k, event_kind::INTERRUPTED, "stopped by a signal");

@@ -1535,11 +1535,14 @@ fn joined_row(
                 f_hat: c.f_hat,
                 g_hat: c.g_hat,
                 h_hat: c.h_hat,
+                x3d: c.x3d_m,
             }),
         u_applied: p.u_applied,
         f: p.f,
         g: p.g,
         flags: p.flags | controller_flags,
+        x3: p.x3_m,
+        x4: p.x4_m_s,
     }
 }
 
@@ -1554,6 +1557,8 @@ mod tests {
             t_s: seq as f64 * 1e-3,
             x1_rad: 0.05,
             x2_rad_s: 0.0,
+            x3_m: f64::NAN,
+            x4_m_s: f64::NAN,
             f: 0.0,
             g: 1.0,
             d: 0.0,
@@ -1580,6 +1585,9 @@ mod tests {
             f_hat: 0.0,
             g_hat: 1.0,
             h_hat: 0.0,
+            x3_m: f64::NAN,
+            x4_m_s: f64::NAN,
+            x3d_m: f64::NAN,
             compute_ns: 100,
             state_age_ns: 100,
             flags: 0,

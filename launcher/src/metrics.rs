@@ -450,9 +450,140 @@ impl TrackingAccumulator {
     }
 }
 
+/// `report.json`'s `cart` block: the cart on its track, from the plant's true x3 and the
+/// controller's target x3d (the centre where no outer loop set one).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct CartMetrics {
+    /// The plant sent the cart's true position (false: a plant without a cart, and every
+    /// figure below is null).
+    pub seen: bool,
+    /// max |x3| over the run (m).
+    pub max_abs_x3_m: Option<f64>,
+    /// x3 at the last tick (m).
+    pub final_x3_m: Option<f64>,
+    /// x4 at the last tick (m/s).
+    pub final_x4_m_s: Option<f64>,
+    /// The cart's ITSE, ∫ t·(x3d − x3)² dt over [0, 10 s] and [0, 20 s] (m²·s²).
+    pub itse_10s: Option<f64>,
+    pub itse_20s: Option<f64>,
+    /// Ticks beyond the soft limit `limits.cart-position-m` (flagged CART_LIMIT).
+    pub soft_limit_ticks: u64,
+    /// The first tick beyond the soft limit.
+    pub first_soft_limit_tick: Option<u64>,
+    /// The tick at which |x3| passed `plant.track-half-length-m` (the run ended there).
+    pub track_end_tick: Option<u64>,
+}
+
+/// [`CartMetrics`] as the run goes, one tick at a time.
+#[derive(Clone, Copy, Debug)]
+pub struct CartAccumulator {
+    period_ns: u64,
+    h: f64,
+    samples: usize,
+    integrals: [RunningIntegral; 2],
+    seen: bool,
+    max_abs_x3: Option<f64>,
+    last: Option<(f64, f64)>,
+    soft_limit_ticks: u64,
+    first_soft_limit_tick: Option<u64>,
+    track_end_tick: Option<u64>,
+}
+
+impl CartAccumulator {
+    pub fn new(period_ns: u64) -> Self {
+        Self {
+            period_ns,
+            h: period_ns as f64 / 1e9,
+            samples: 0,
+            integrals: [
+                RunningIntegral::new(10.0, period_ns),
+                RunningIntegral::new(20.0, period_ns),
+            ],
+            seen: false,
+            max_abs_x3: None,
+            last: None,
+            soft_limit_ticks: 0,
+            first_soft_limit_tick: None,
+            track_end_tick: None,
+        }
+    }
+
+    /// The next tick: its k, the true x3 and x4 (NaN from a plant without a cart), the
+    /// target x3d (NaN: the centre) and the tick's flags.
+    pub fn push(&mut self, k: u64, x3: f64, x4: f64, target: f64, bits: u32) {
+        use afsmc_common::flags;
+        let index = self.samples;
+        self.samples += 1;
+        if bits & flags::CART_LIMIT != 0 {
+            self.soft_limit_ticks += 1;
+            self.first_soft_limit_tick.get_or_insert(k);
+        }
+        if bits & flags::TRACK_END != 0 {
+            self.track_end_tick.get_or_insert(k);
+        }
+        if x3.is_nan() {
+            return;
+        }
+        self.seen = true;
+        let t = tick_time_s(index as u64, self.period_ns);
+        let error = if target.is_nan() { x3 } else { target - x3 };
+        for integral in &mut self.integrals {
+            integral.push(index, self.h, t * error * error);
+        }
+        fold_in(&mut self.max_abs_x3, x3, 0.0, |a, x| a.max(x.abs()));
+        self.last = Some((x3, x4));
+    }
+
+    pub fn metrics(&self) -> CartMetrics {
+        let seen = self.seen;
+        let n = self.samples;
+        CartMetrics {
+            seen,
+            max_abs_x3_m: self.max_abs_x3,
+            final_x3_m: self.last.map(|(x3, _)| x3),
+            final_x4_m_s: self.last.map(|(_, x4)| x4).filter(|v| !v.is_nan()),
+            itse_10s: self.integrals[0].value(n).filter(|_| seen),
+            itse_20s: self.integrals[1].value(n).filter(|_| seen),
+            soft_limit_ticks: self.soft_limit_ticks,
+            first_soft_limit_tick: self.first_soft_limit_tick,
+            track_end_tick: self.track_end_tick,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cart_block_says_where_the_cart_went_and_is_null_without_one() {
+        let mut acc = CartAccumulator::new(1_000_000);
+        for k in 0..=20_000u64 {
+            // x3 = 0.1 m held off a target of 0: ∫ t·0.01 dt over 10 s = 0.5.
+            let bits = if k == 7 {
+                afsmc_common::flags::CART_LIMIT
+            } else {
+                0
+            };
+            acc.push(k, if k == 3 { -0.3 } else { 0.1 }, 0.0, f64::NAN, bits);
+        }
+        let m = acc.metrics();
+        assert!(m.seen);
+        assert_eq!(m.max_abs_x3_m, Some(0.3));
+        assert_eq!(m.final_x3_m, Some(0.1));
+        assert!((m.itse_10s.unwrap() - 0.5).abs() < 1e-6, "{:?}", m.itse_10s);
+        assert_eq!((m.soft_limit_ticks, m.first_soft_limit_tick), (1, Some(7)));
+        let mut none = CartAccumulator::new(1_000_000);
+        for k in 0..=20_000u64 {
+            none.push(k, f64::NAN, f64::NAN, f64::NAN, 0);
+        }
+        let m = none.metrics();
+        assert!(!m.seen);
+        assert_eq!(
+            (m.max_abs_x3_m, m.itse_10s, m.final_x3_m),
+            (None, None, None)
+        );
+    }
 
     #[test]
     fn trapezoid_integrals_match_closed_forms() {

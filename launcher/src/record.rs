@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 
-use crate::metrics::{TrackingMetrics, TrackingSamples};
+use crate::metrics::{CartAccumulator, CartMetrics, TrackingMetrics, TrackingSamples};
 use afsmc_common::flags;
 use afsmc_common::operator::{EventKind, OperatorEvent};
 use afsmc_config::live::{self, LiveError};
@@ -32,6 +32,9 @@ pub struct Row {
     pub f: f64,
     pub g: f64,
     pub flags: u32,
+    /// The cart's true position (m) and velocity (m/s); NaN from a plant without a cart.
+    pub x3: f64,
+    pub x4: f64,
 }
 
 /// What the controller computed for a tick.
@@ -42,10 +45,13 @@ pub struct ControllerColumns {
     pub f_hat: f64,
     pub g_hat: f64,
     pub h_hat: f64,
+    /// x3d, the cart's target (m); NaN where no outer loop acts.
+    pub x3d: f64,
 }
 
 /// The CSV header (docs/report.md).
-pub const CSV_HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags";
+pub const CSV_HEADER: &str =
+    "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags,x3,x4,x3d";
 
 impl Row {
     /// The row as CSV, floats in shortest round-trip form (equal text means equal bits).
@@ -68,7 +74,17 @@ impl Row {
             }
             None => out.push_str(",,,"),
         }
-        let _ = writeln!(out, "{},{},{}", self.f, self.g, self.flags);
+        let _ = write!(
+            out,
+            "{},{},{},{},{},",
+            self.f, self.g, self.flags, self.x3, self.x4
+        );
+        match &self.controller {
+            Some(c) => {
+                let _ = writeln!(out, "{}", c.x3d);
+            }
+            None => out.push('\n'),
+        }
     }
 }
 
@@ -331,7 +347,7 @@ pub struct RecordingCost {
 /// ran, `configured_ticks` the ones asked for, `ended_by` says how the run ended, and
 /// `interrupted` is true whenever it did not complete. Version 3: the `operator` section
 /// (what the operator changed and commanded) and the ending `operator-stop`.
-pub const REPORT_SCHEMA: &str = "afsmc-report/3";
+pub const REPORT_SCHEMA: &str = "afsmc-report/4";
 
 /// How many operator events a run lists in report.json (`operator.event_count` counts
 /// them all): the launcher's memory and the report stay bounded whatever a script sends.
@@ -539,6 +555,8 @@ pub enum Ending {
     Signal,
     /// |x1| passed the fallen-pendulum limit at this tick.
     Fallen(u64),
+    /// |x3| passed the end of the track (`plant.track-half-length-m`) at this tick.
+    TrackEnd(u64),
     /// A child process died or ended early.
     ChildDeath(String),
     /// A child stayed alive but stalled (supervision.stall-timeout-ms).
@@ -553,6 +571,7 @@ impl Ending {
             Ending::Completed => "completed",
             Ending::Signal => "signal",
             Ending::Fallen(_) => "fallen",
+            Ending::TrackEnd(_) => "track-end",
             Ending::ChildDeath(_) => "child-death",
             Ending::Stall(_) => "stall",
             Ending::OperatorStop { .. } => "operator-stop",
@@ -566,6 +585,11 @@ impl Ending {
             Ending::Signal => "stopped by a signal".into(),
             Ending::Fallen(k) => format!(
                 "the pendulum fell at tick {k} (t = {} s)",
+                afsmc_common::time::tick_time_s(*k, period_ns)
+            ),
+            Ending::TrackEnd(k) => format!(
+                "the cart reached the end of its track (plant.track-half-length-m) at tick \
+                 {k} (t = {} s)",
                 afsmc_common::time::tick_time_s(*k, period_ns)
             ),
             Ending::ChildDeath(why) | Ending::Stall(why) => why.clone(),
@@ -602,7 +626,7 @@ pub struct Report {
     pub start_unix_ns: u64,
     /// The ticks the configuration asked for: k = 0..N, N + 1 of them.
     pub configured_ticks: u64,
-    /// completed, signal, fallen, child-death, stall or operator-stop.
+    /// completed, signal, fallen, track-end, child-death, stall or operator-stop.
     pub ended_by: &'static str,
     /// The ending in words.
     pub ended_detail: String,
@@ -618,6 +642,8 @@ pub struct Report {
     pub tracking: TrackingMetrics,
     pub timing: Timing,
     pub faults: Faults,
+    /// The cart on its track (schema 4).
+    pub cart: CartMetrics,
     /// What the operator changed and commanded (schema 3).
     pub operator: OperatorSection,
     pub config: serde_json::Value,
@@ -643,7 +669,19 @@ impl Report {
         report.ticks = rows.len() as u64;
         report.operator.estop_ticks =
             rows.iter().filter(|r| r.flags & flags::ESTOP != 0).count() as u64;
-        report
+        report.cart = cart_metrics(config, rows);
+        report.ended_by_track()
+    }
+
+    /// A run whose cart reached the end of its track ended there: `ended_by`
+    /// "track-end" (unless it ended otherwise already: a signal, a fall, a child).
+    pub fn ended_by_track(self) -> Self {
+        match self.cart.track_end_tick {
+            Some(k) if self.ended_by == Ending::Completed.name() => {
+                self.ended(&Ending::TrackEnd(k))
+            }
+            _ => self,
+        }
     }
 
     /// Assembles the report of a run from its metrics (computed as the run went).
@@ -685,6 +723,7 @@ impl Report {
             tracking,
             timing,
             faults,
+            cart: CartMetrics::default(),
             operator: OperatorSection::default(),
             config: serde_json::to_value(config).unwrap_or(serde_json::Value::Null),
         }
@@ -729,6 +768,22 @@ impl Report {
 }
 
 /// The metrics of docs/control-problem.md over the rows of the run's last plant epoch.
+/// The cart's figures of the rows of the run's last plant epoch.
+pub fn cart_metrics(config: &Config, rows: &[Row]) -> CartMetrics {
+    let epoch = rows.last().map(|r| r.epoch).unwrap_or(0);
+    let mut acc = CartAccumulator::new(config.timing.period_ns);
+    for r in rows.iter().filter(|r| r.epoch == epoch) {
+        acc.push(
+            r.k,
+            r.x3,
+            r.x4,
+            r.controller.map_or(f64::NAN, |c| c.x3d),
+            r.flags,
+        );
+    }
+    acc.metrics()
+}
+
 pub fn tracking_metrics(config: &Config, rows: &[Row]) -> TrackingMetrics {
     let epoch = rows.last().map(|r| r.epoch).unwrap_or(0);
     let n = rows.len();
@@ -858,6 +913,32 @@ pub fn summary(report: &Report) -> String {
         "u power share above 50 Hz",
         cell(t.u_power_share_above_50hz)
     );
+    let c = &report.cart;
+    if c.seen {
+        let _ = writeln!(
+            s,
+            "  {:<34} {:>14} {:>14}",
+            "cart: max |x3|, final x3 (m)",
+            cell(c.max_abs_x3_m),
+            cell(c.final_x3_m)
+        );
+        let _ = writeln!(
+            s,
+            "  {:<34} {:>14} {:>14}",
+            "cart ITSE ∫t·(x3d−x3)² dt",
+            horizon_cell(report, c.itse_10s, 10.0),
+            horizon_cell(report, c.itse_20s, 20.0)
+        );
+        if c.soft_limit_ticks > 0 {
+            let _ = writeln!(
+                s,
+                "  {:<34} {:>14}",
+                "cart beyond its soft limit (ticks)", c.soft_limit_ticks
+            );
+        }
+    } else {
+        let _ = writeln!(s, "  {:<34} {:>14}", "cart", "not seen");
+    }
     let afsmc = &report.config["controller"]["afsmc"];
     let off: Vec<&str> = ["projection", "saturation"]
         .into_iter()
@@ -1050,7 +1131,7 @@ mod tests {
                 tick: 7000,
             })
             .with_operator(&log, 3, Some(CONFIG_AT_END.into()));
-        assert_eq!(report.schema, "afsmc-report/3");
+        assert_eq!(report.schema, "afsmc-report/4");
         assert_eq!(report.ended_by, "operator-stop");
         assert_eq!(
             report.ended_detail,

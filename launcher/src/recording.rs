@@ -608,6 +608,8 @@ mod tests {
             f: 0.0,
             g: 0.0,
             flags: 0,
+            x3: f64::NAN,
+            x4: f64::NAN,
         }
     }
 

@@ -20,7 +20,7 @@ use afsmc_common::flags;
 use afsmc_common::operator::OperatorEvent;
 use afsmc_config::Config;
 
-use crate::metrics::{TrackingAccumulator, TrackingMetrics};
+use crate::metrics::{CartAccumulator, CartMetrics, TrackingAccumulator, TrackingMetrics};
 use crate::record::{Faults, OperatorLog, Report, Row, Timing, CSV_HEADER};
 use crate::recording::McapStream;
 
@@ -229,6 +229,8 @@ impl PlotRows {
 pub struct SinkEnd {
     /// The tracking metrics of the run's last plant epoch.
     pub tracking: TrackingMetrics,
+    /// The cart's figures of the run's last plant epoch.
+    pub cart: CartMetrics,
     /// How the power share was computed ("fft" or "welch-65536").
     pub spectrum_method: &'static str,
     /// The rows the figures draw (see [`PlotRows`]).
@@ -254,6 +256,7 @@ pub struct RunSink {
     csv: CsvStream,
     mcap: Option<McapStream>,
     tracking: TrackingAccumulator,
+    cart: CartAccumulator,
     epoch: Option<u64>,
     plot: PlotRows,
     rows: u64,
@@ -296,6 +299,7 @@ impl RunSink {
             csv,
             mcap: Some(mcap),
             tracking: TrackingAccumulator::new(config.timing.period_ns),
+            cart: CartAccumulator::new(config.timing.period_ns),
             epoch: None,
             plot: PlotRows::default(),
             rows: 0,
@@ -338,7 +342,15 @@ impl RunSink {
             // The metrics are those of the last plant epoch, as tracking_metrics computes.
             self.epoch = Some(row.epoch);
             self.tracking = TrackingAccumulator::new(self.config.timing.period_ns);
+            self.cart = CartAccumulator::new(self.config.timing.period_ns);
         }
+        self.cart.push(
+            row.k,
+            row.x3,
+            row.x4,
+            row.controller.map_or(f64::NAN, |c| c.x3d),
+            row.flags,
+        );
         self.tracking.push(
             row.e,
             row.u_applied,
@@ -451,6 +463,7 @@ impl RunSink {
             false,
         );
         report.complete = false;
+        report.cart = self.cart.metrics();
         report.recorded_ticks = self.rows;
         report.ticks = self.rows;
         report.start_unix_ns = self.start_unix_ns;
@@ -491,6 +504,7 @@ impl RunSink {
         }
         SinkEnd {
             tracking: self.tracking.metrics(true),
+            cart: self.cart.metrics(),
             spectrum_method: self.tracking.spectrum_method(),
             plot_rows: self.plot.rows(),
             plot_whole: self.plot.is_whole(),
@@ -608,6 +622,8 @@ mod tests {
             f: 0.0,
             g: 0.0,
             flags: 0,
+            x3: f64::NAN,
+            x4: f64::NAN,
         }
     }
 

@@ -1693,6 +1693,8 @@ mod tests {
             f: 0.0,
             g: 0.0,
             flags: bits,
+            x3: f64::NAN,
+            x4: f64::NAN,
         }
     }
 

@@ -6,6 +6,8 @@
 //! - [`pendulum`]: the inverted pendulum of eqs. (29)–(31), RK4 over one tick with u held,
 //!   disturbance and sensor-noise models, and the actuation rule (delay and fallback);
 //! - [`reference`]: the reference trajectory xd(t) and its derivatives;
+//! - [`cart`]: the cart's outer loop, which keeps the cart on its track by shifting the
+//!   angle's reference, and the cart's target x3d(t);
 //! - [`tick`]: the controller's and the plant's halves of one tick, and the closed loop
 //!   that runs both in one process.
 //!
@@ -21,7 +23,7 @@
 //! struct Nothing;
 //! impl Controller for Nothing {
 //!     fn step(&mut self, o: &Observation) -> ControlOutput {
-//!         ControlOutput { u: 0.0, xd: 0.0, e: -o.x1, s: 0.0, f_hat: 0.0, g_hat: 0.0, h_hat: 0.0, g_used: 0.0, flags: 0 }
+//!         ControlOutput { u: 0.0, xd: 0.0, e: -o.x1, s: 0.0, f_hat: 0.0, g_hat: 0.0, h_hat: 0.0, g_used: 0.0, flags: 0, cart: afsmc_model::CartSeen::NOT_SEEN }
 //!     }
 //! }
 //! let limits = StateLimits::default();
@@ -31,11 +33,13 @@
 //! assert!(matches!(end, LoopEnd::Fallen(_)));
 //! ```
 
+pub mod cart;
 pub mod estimator;
 pub mod pendulum;
 pub mod reference;
 pub mod tick;
 
+pub use cart::{CartCommand, CartLoop, CartLoopConfig, CartLoopKind, CartReference};
 pub use estimator::{RateEstimateConfig, RateEstimator, RateEstimatorKind};
 pub use pendulum::{
     Actuation, Applied, DisturbanceConfig, FallbackPolicy, PendulumParams, PendulumPlant,
@@ -43,6 +47,6 @@ pub use pendulum::{
 };
 pub use reference::{Reference, ReferencePoint};
 pub use tick::{
-    closed_loop, closed_loop_with, CommandLimits, ControlOutput, ControlTick, Controller, Due,
-    LoopEnd, Observation, PlantTick, Settled,
+    closed_loop, closed_loop_with, CartSeen, CommandLimits, ControlOutput, ControlTick, Controller,
+    Due, LoopEnd, Observation, PlantTick, Sensed, Settled,
 };

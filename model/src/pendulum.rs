@@ -1,6 +1,14 @@
-//! The inverted pendulum (eqs. 29–31) as pure code: f, g, classical RK4 over one tick with
-//! u held (zero-order hold), disturbance and sensor-noise profiles, and the actuation rule
-//! (delay and fallback). The plant process, the in-process run and the tuner all use it.
+//! The inverted pendulum (eqs. 29–31) on its cart as pure code: f, g, the cart's equation
+//! of motion, classical RK4 over one tick with u held (zero-order hold), optional viscous
+//! friction on the cart and at the pivot, disturbance and sensor-noise profiles, and the
+//! actuation rule (delay and fallback). The plant process, the in-process run and the
+//! tuner all use it.
+//!
+//! The state is x1 (the pole's angle, rad), x2 (its rate, rad/s), x3 (the cart's position
+//! on its track, m) and x4 (the cart's velocity, m/s). With F = −u the force on the cart
+//! (gymnasium's CartPole sign), (mc + m)·x4' = F + m·l·(x2²·sin x1 − x2'·cos x1) − bc·x4.
+//! On a frictionless track x3 and x4 do not enter the angle's equations, so the angle is
+//! computed exactly as for the paper's two-state plant.
 
 use nalgebra::Vector2;
 use rand::SeedableRng;
@@ -22,6 +30,13 @@ pub struct PendulumParams {
     pub cart_mass_kg: f64,
     /// l, half the pole's length (m).
     pub half_length_m: f64,
+    /// bc, viscous friction of the cart on its track (N·s/m): a force −bc·x4. 0 (the
+    /// paper's plant): none.
+    #[serde(default)]
+    pub cart_friction_n_s_m: f64,
+    /// bp, viscous friction at the pivot (N·m·s/rad): a torque −bp·x2. 0: none.
+    #[serde(default)]
+    pub pivot_friction_n_m_s: f64,
 }
 
 impl Default for PendulumParams {
@@ -31,6 +46,8 @@ impl Default for PendulumParams {
             pole_mass_kg: 0.1,
             cart_mass_kg: 1.0,
             half_length_m: 0.5,
+            cart_friction_n_s_m: 0.0,
+            pivot_friction_n_m_s: 0.0,
         }
     }
 }
@@ -52,6 +69,32 @@ impl PendulumParams {
             / s;
         let g = (cos / total) / s;
         (f, g)
+    }
+
+    /// Whether either friction is set (without, the angle's equations are the paper's).
+    #[inline(always)]
+    pub fn has_friction(&self) -> bool {
+        self.cart_friction_n_s_m != 0.0 || self.pivot_friction_n_m_s != 0.0
+    }
+
+    /// What the two frictions add to x2' at cos x1, x2 and x4 (0 without friction):
+    /// (cos x1·bc·x4/(mc + m) − bp·x2/(m·l)) / S, with S = l·(4/3 − m·cos²x1/(mc + m)).
+    #[inline(always)]
+    fn friction_of(&self, cos: f64, x2: f64, x4: f64) -> f64 {
+        let total = self.cart_mass_kg + self.pole_mass_kg;
+        let s = self.half_length_m * (4.0 / 3.0 - self.pole_mass_kg * cos * cos / total);
+        (cos * self.cart_friction_n_s_m * x4 / total
+            - self.pivot_friction_n_m_s * x2 / (self.pole_mass_kg * self.half_length_m))
+            / s
+    }
+
+    /// x4', the cart's acceleration, from sin x1, cos x1, x2, the pole's angular
+    /// acceleration x2' (`a2`), x4 and u: (−u + m·l·(x2²·sin x1 − x2'·cos x1) − bc·x4)/(mc + m).
+    #[inline(always)]
+    pub fn cart_acceleration(&self, sin: f64, cos: f64, x2: f64, a2: f64, x4: f64, u: f64) -> f64 {
+        let total = self.cart_mass_kg + self.pole_mass_kg;
+        let ml = self.pole_mass_kg * self.half_length_m;
+        (-u + ml * (x2 * x2 * sin - a2 * cos) - self.cart_friction_n_s_m * x4) / total
     }
 
     /// One classical RK4 step of h seconds from x = (x1, x2), with u and d held and the
@@ -118,6 +161,11 @@ pub struct SensorConfig {
     pub encoder_counts_per_rev: u32,
     /// The rate x2 is measured; false: x2 is published as NaN with RATE_NOT_MEASURED.
     pub rate_measured: bool,
+    /// The cart's position x3 is measured (CART_POSITION_MEASURED); false: published as NaN.
+    pub cart_position_measured: bool,
+    /// The cart's velocity x4 is measured (CART_VELOCITY_MEASURED); false: published as
+    /// NaN, and a controller that needs it estimates it from x3.
+    pub cart_velocity_measured: bool,
 }
 
 impl Default for SensorConfig {
@@ -125,18 +173,28 @@ impl Default for SensorConfig {
         Self {
             encoder_counts_per_rev: 0,
             rate_measured: true,
+            cart_position_measured: true,
+            cart_velocity_measured: true,
         }
     }
 }
 
 impl SensorConfig {
-    /// The plant bits every published state carries (RATE_NOT_MEASURED).
+    /// The plant bits every published state carries (RATE_NOT_MEASURED, and which of the
+    /// cart's x3 and x4 are measured).
     pub fn state_flags(&self) -> u32 {
-        if self.rate_measured {
-            0
-        } else {
-            afsmc_common::flags::RATE_NOT_MEASURED
+        use afsmc_common::flags;
+        let mut bits = 0;
+        if !self.rate_measured {
+            bits |= flags::RATE_NOT_MEASURED;
         }
+        if self.cart_position_measured {
+            bits |= flags::CART_POSITION_MEASURED;
+        }
+        if self.cart_velocity_measured {
+            bits |= flags::CART_VELOCITY_MEASURED;
+        }
+        bits
     }
 
     /// x1 as the encoder reads it.
@@ -167,6 +225,12 @@ pub struct PlantSetup {
     /// x1(0) (rad) and x2(0) (rad/s).
     pub initial_angle_rad: f64,
     pub initial_rate_rad_s: f64,
+    /// x3(0) (m) and x4(0) (m/s).
+    pub initial_cart_position_m: f64,
+    pub initial_cart_velocity_m_s: f64,
+    /// The cart's track runs over ±this (m) around 0: the run ends when |x3| passes it.
+    /// 0: unlimited (the paper's plant).
+    pub track_half_length_m: f64,
     /// RK4 steps per tick.
     pub rk4_substeps: u32,
     pub disturbance: DisturbanceConfig,
@@ -181,6 +245,9 @@ impl Default for PlantSetup {
             model: PendulumParams::default(),
             initial_angle_rad: std::f64::consts::PI / 60.0,
             initial_rate_rad_s: 0.0,
+            initial_cart_position_m: 0.0,
+            initial_cart_velocity_m_s: 0.0,
+            track_half_length_m: 0.0,
             rk4_substeps: 1,
             disturbance: DisturbanceConfig::None,
             sensor_noise: SensorNoiseConfig::default(),
@@ -289,7 +356,11 @@ pub struct PlantSample {
     /// The state as published (with sensor noise and the encoder where configured; x2
     /// NaN where the rate is not measured).
     pub measured: [f64; 2],
-    /// The plant bits of the published state (RATE_NOT_MEASURED).
+    /// The cart's true state [x3 (m), x4 (m/s)].
+    pub cart: [f64; 2],
+    /// The cart's state as published (NaN where not measured).
+    pub cart_measured: [f64; 2],
+    /// The plant bits of the published state (RATE_NOT_MEASURED, CART_*_MEASURED).
     pub state_flags: u32,
     /// f(x) and g(x) of the true state with the plant's own parameters.
     pub f: f64,
@@ -298,11 +369,25 @@ pub struct PlantSample {
     pub d: f64,
 }
 
+impl PlantSample {
+    /// The sample as the controller receives it: the published angle, rate and cart.
+    pub fn sensed(&self) -> crate::tick::Sensed {
+        crate::tick::Sensed {
+            x1: self.measured[0],
+            x2: self.measured[1],
+            x3: self.cart_measured[0],
+            x4: self.cart_measured[1],
+        }
+    }
+}
+
 /// The simulated pendulum, stepped one tick at a time.
 #[derive(Clone, Debug)]
 pub struct PendulumPlant {
     params: PendulumParams,
     x: Vector2<f64>,
+    /// The cart: [x3 (m), x4 (m/s)].
+    cart: [f64; 2],
     k: u64,
     period_ns: u64,
     substeps: u32,
@@ -320,6 +405,10 @@ impl PendulumPlant {
         Self {
             params: config.model,
             x: Vector2::new(config.initial_angle_rad, config.initial_rate_rad_s),
+            cart: [
+                config.initial_cart_position_m,
+                config.initial_cart_velocity_m_s,
+            ],
             k: 0,
             period_ns,
             substeps: config.rk4_substeps,
@@ -344,7 +433,10 @@ impl PendulumPlant {
         self.disturbance.next_tick();
         let measured = self.sensor.measure(&self.x);
         let (sin, cos) = self.x[0].sin_cos();
-        let (f, g) = self.params.f_and_g_of(sin, cos, self.x[1]);
+        let (mut f, g) = self.params.f_and_g_of(sin, cos, self.x[1]);
+        if self.params.has_friction() {
+            f += self.params.friction_of(cos, self.x[1], self.cart[1]);
+        }
         let d = self.disturbance.at(t);
         self.sampled = Some(Sampled { sin, cos, f, g, d });
         PlantSample {
@@ -359,6 +451,19 @@ impl PendulumPlant {
                     f64::NAN
                 },
             ],
+            cart: self.cart,
+            cart_measured: [
+                if self.sensor_model.cart_position_measured {
+                    self.cart[0]
+                } else {
+                    f64::NAN
+                },
+                if self.sensor_model.cart_velocity_measured {
+                    self.cart[1]
+                } else {
+                    f64::NAN
+                },
+            ],
             state_flags: self.sensor_model.state_flags(),
             f,
             g,
@@ -366,13 +471,23 @@ impl PendulumPlant {
         }
     }
 
+    /// The cart's true state [x3 (m), x4 (m/s)] now.
+    pub fn cart(&self) -> [f64; 2] {
+        self.cart
+    }
+
     /// Integrates over [kT, (k+1)T] with `u` held, by classical RK4 in `substeps` steps.
+    /// The cart's x3 and x4 are integrated in the same stages, from the same sin, cos and
+    /// x2'; the angle's operations are the two-state plant's, unchanged, when there is no
+    /// friction.
     pub fn advance(&mut self, u: f64) {
         let t0 = tick_time_s(self.k, self.period_ns);
         let h = self.period_ns as f64 / 1e9 / f64::from(self.substeps);
         let p = &self.params;
+        let friction = p.has_friction();
         let d = &self.disturbance;
         let mut x = self.x;
+        let [mut x3, mut x4] = self.cart;
         // The sample's sin x1, cos x1, f, g and d are those of this x and t0: the first
         // stage re-uses them.
         let mut first = self.sampled.take();
@@ -382,24 +497,42 @@ impl PendulumPlant {
                 Some(s) => (s.sin, s.cos, Vector2::new(x[1], s.f + s.g * u + s.d)),
                 None => {
                     let (sin, cos) = x[0].sin_cos();
-                    let (f, g) = p.f_and_g_of(sin, cos, x[1]);
+                    let (mut f, g) = p.f_and_g_of(sin, cos, x[1]);
+                    if friction {
+                        f += p.friction_of(cos, x[1], x4);
+                    }
                     (sin, cos, Vector2::new(x[1], f + g * u + d.at(t)))
                 }
             };
+            let c1 = p.cart_acceleration(sin, cos, x[1], k1[1], x4, u);
             // The later stages' angles are within a few mrad of x1: their sine and cosine
-            // by angle addition from x1's (one library sin_cos a step, not four).
-            let rate = |xs: Vector2<f64>, d: f64| {
-                let (sin, cos) = sin_cos_near(sin, cos, x[0], xs[0]);
-                let (f, g) = p.f_and_g_of(sin, cos, xs[1]);
-                Vector2::new(xs[1], f + g * u + d)
+            // by angle addition from x1's (one library sin_cos a step, not four). Each
+            // stage gives the angle's derivative and the cart's acceleration.
+            let rate = |xs: Vector2<f64>, v: f64, d: f64| {
+                let (sin_s, cos_s) = sin_cos_near(sin, cos, x[0], xs[0]);
+                let (mut f, g) = p.f_and_g_of(sin_s, cos_s, xs[1]);
+                if friction {
+                    f += p.friction_of(cos_s, xs[1], v);
+                }
+                let a2 = f + g * u + d;
+                (
+                    Vector2::new(xs[1], a2),
+                    p.cart_acceleration(sin_s, cos_s, xs[1], a2, v, u),
+                )
             };
             let d_mid = d.at(t + h / 2.0);
-            let k2 = rate(x + k1 * (h / 2.0), d_mid);
-            let k3 = rate(x + k2 * (h / 2.0), d_mid);
-            let k4 = rate(x + k3 * h, d.at(t + h));
+            let v2 = x4 + c1 * (h / 2.0);
+            let (k2, c2) = rate(x + k1 * (h / 2.0), v2, d_mid);
+            let v3 = x4 + c2 * (h / 2.0);
+            let (k3, c3) = rate(x + k2 * (h / 2.0), v3, d_mid);
+            let v4 = x4 + c3 * h;
+            let (k4, c4) = rate(x + k3 * h, v4, d.at(t + h));
             x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            x3 += (x4 + v2 * 2.0 + v3 * 2.0 + v4) * (h / 6.0);
+            x4 += (c1 + c2 * 2.0 + c3 * 2.0 + c4) * (h / 6.0);
         }
         self.x = x;
+        self.cart = [x3, x4];
         self.k += 1;
     }
 }
@@ -642,6 +775,63 @@ mod tests {
             assert_eq!(sampled.x[0].to_bits(), unsampled.x[0].to_bits(), "tick {k}");
             assert_eq!(sampled.x[1].to_bits(), unsampled.x[1].to_bits(), "tick {k}");
         }
+    }
+
+    /// The cart's RK4 against 50 substeps, the pole swinging and the cart pushed: its
+    /// position is the integral of its velocity, and with friction the cart's velocity
+    /// decays while the angle's equations are the paper's without it.
+    #[test]
+    fn the_cart_integrates_with_the_pole_and_friction_slows_it() {
+        let config = PlantSetup {
+            initial_angle_rad: 0.2,
+            initial_cart_velocity_m_s: 0.5,
+            ..PlantSetup::default()
+        };
+        let mut fine_cfg = config;
+        fine_cfg.rk4_substeps = 50;
+        let (mut coarse, mut fine) = (
+            PendulumPlant::new(&config, 1_000_000, 1),
+            PendulumPlant::new(&fine_cfg, 1_000_000, 1),
+        );
+        for k in 0..500 {
+            let u = (k as f64 * 0.01).sin();
+            coarse.sample();
+            fine.sample();
+            coarse.advance(u);
+            fine.advance(u);
+        }
+        let (c, f) = (coarse.cart(), fine.cart());
+        assert!(
+            (c[0] - f[0]).abs() < 1e-9 && (c[1] - f[1]).abs() < 1e-9,
+            "{c:?} {f:?}"
+        );
+        // Free cart, pole hanging still at 0: x4 stays, x3 moves at x4 (0.5 m/s for 1 s).
+        let still = PlantSetup {
+            initial_angle_rad: 0.0,
+            initial_cart_velocity_m_s: 0.5,
+            ..PlantSetup::default()
+        };
+        let mut free = PendulumPlant::new(&still, 1_000_000, 1);
+        let mut rubbing = PendulumPlant::new(
+            &PlantSetup {
+                model: PendulumParams {
+                    cart_friction_n_s_m: 1.0,
+                    ..PendulumParams::default()
+                },
+                ..still
+            },
+            1_000_000,
+            1,
+        );
+        for _ in 0..1000 {
+            free.sample();
+            free.advance(0.0);
+            rubbing.sample();
+            rubbing.advance(0.0);
+        }
+        assert!((free.cart()[0] - 0.5).abs() < 1e-12, "{:?}", free.cart());
+        assert_eq!(free.cart()[1], 0.5);
+        assert!(rubbing.cart()[1] < 0.3, "{:?}", rubbing.cart());
     }
 
     #[test]

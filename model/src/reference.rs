@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::cart::CartReference;
+
 /// xd(t) = amplitude·sin(angular-frequency·t).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
@@ -10,6 +12,8 @@ pub struct Reference {
     pub amplitude_rad: f64,
     /// ω (rad/s): 1 in the book's code, π as the paper prints it.
     pub angular_frequency_rad_s: f64,
+    /// The cart's target x3d(t), for the cart's outer loop (`[reference.cart]`).
+    pub cart: CartReference,
 }
 
 impl Default for Reference {
@@ -17,6 +21,7 @@ impl Default for Reference {
         Self {
             amplitude_rad: 0.1,
             angular_frequency_rad_s: 1.0,
+            cart: CartReference::default(),
         }
     }
 }

@@ -16,8 +16,44 @@ use afsmc_common::flags;
 use afsmc_common::limits::StateLimits;
 use afsmc_common::time::tick_time_s;
 
+use crate::cart::{CartCommand, CartLoop, CartLoopConfig, CartReference};
 use crate::estimator::{RateEstimateConfig, RateEstimator, RateEstimatorKind};
 use crate::pendulum::{Actuation, Applied, FallbackPolicy, PendulumPlant, PlantSample, PlantSetup};
+use crate::reference::{Reference, ReferencePoint};
+
+/// A state sample as it reaches the controller: the angle and rate, and the cart's
+/// position and velocity (NaN where the plant does not measure them).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sensed {
+    pub x1: f64,
+    pub x2: f64,
+    pub x3: f64,
+    pub x4: f64,
+}
+
+impl Sensed {
+    /// What a state message carries: its cart values only where its flags say they are
+    /// measured.
+    pub fn of_state(state: &afsmc_common::wire::PlantState) -> Self {
+        let measured = |bit: u32, v: f64| if state.flags & bit != 0 { v } else { f64::NAN };
+        Self {
+            x1: state.x1_rad,
+            x2: state.x2_rad_s,
+            x3: measured(flags::CART_POSITION_MEASURED, state.x3_m),
+            x4: measured(flags::CART_VELOCITY_MEASURED, state.x4_m_s),
+        }
+    }
+
+    /// A sample of the angle and rate only (no cart seen).
+    pub fn angle(x1: f64, x2: f64) -> Self {
+        Self {
+            x1,
+            x2,
+            x3: f64::NAN,
+            x4: f64::NAN,
+        }
+    }
+}
 
 /// The state a controller sees at one tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,6 +65,68 @@ pub struct Observation {
     /// Measured angle (rad) and rate (rad/s).
     pub x1: f64,
     pub x2: f64,
+    /// What the cart's outer loop asks of the law this tick (`None`: no outer loop, or
+    /// no cart seen; the law follows its own angle reference alone).
+    pub cart: Option<CartCommand>,
+}
+
+impl Observation {
+    /// An observation of the angle alone.
+    pub fn angle(k: u64, t: f64, x1: f64, x2: f64) -> Self {
+        Self {
+            k,
+            t,
+            x1,
+            x2,
+            cart: None,
+        }
+    }
+
+    /// The angle's reference at this tick: `reference`'s own (set aside while the cart's
+    /// guard is on), shifted by the cart's outer loop.
+    #[inline(always)]
+    pub fn angle_reference(&self, reference: &Reference) -> ReferencePoint {
+        match self.cart {
+            None => reference.at(self.t),
+            Some(c) => {
+                let own = if c.guard {
+                    ReferencePoint {
+                        xd: 0.0,
+                        xd_dot: 0.0,
+                        xd_ddot: 0.0,
+                    }
+                } else {
+                    reference.at(self.t)
+                };
+                ReferencePoint {
+                    xd: own.xd + c.shift.xd,
+                    xd_dot: own.xd_dot + c.shift.xd_dot,
+                    xd_ddot: own.xd_ddot + c.shift.xd_ddot,
+                }
+            }
+        }
+    }
+}
+
+/// The cart as the controller saw it at one tick (for its telemetry): NaN where no cart
+/// was seen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CartSeen {
+    /// x3 (m), as measured.
+    pub x3_m: f64,
+    /// x4 (m/s), measured or estimated.
+    pub x4_m_s: f64,
+    /// x3d, the cart's target (m); NaN where no outer loop acts.
+    pub target_m: f64,
+}
+
+impl CartSeen {
+    /// No cart seen.
+    pub const NOT_SEEN: CartSeen = CartSeen {
+        x3_m: f64::NAN,
+        x4_m_s: f64::NAN,
+        target_m: f64::NAN,
+    };
 }
 
 /// What a controller computed at one tick.
@@ -50,6 +148,9 @@ pub struct ControlOutput {
     pub g_used: f64,
     /// Bits of [`afsmc_common::flags`].
     pub flags: u32,
+    /// The cart as seen (filled in by [`ControlTick::step`]; a law leaves it
+    /// [`CartSeen::NOT_SEEN`]).
+    pub cart: CartSeen,
 }
 
 /// A control law stepped once per answered sample.
@@ -132,6 +233,8 @@ pub struct ControlTick<C> {
     /// The law's last f̂ and ĝ, for the model-driven estimator's acceleration f̂ + ĝ·u
     /// when a command is sent that the law did not compute.
     model: (f64, f64),
+    /// The cart's outer loop (inactive unless configured).
+    cart: CartLoop,
 }
 
 /// A gap in the samples longer than this restarts the rate estimate.
@@ -150,7 +253,33 @@ impl<C: Controller> ControlTick<C> {
             estimated_k: None,
             delay_ticks: 0,
             model: (0.0, 0.0),
+            cart: CartLoop::new(
+                CartLoopConfig::default(),
+                CartReference::default(),
+                0.0,
+                period_ns,
+            ),
         }
+    }
+
+    /// The same, with the cart kept on its track by the outer loop of `config`, toward
+    /// `reference`, with the soft limit `soft_limit_m` (0: none).
+    pub fn with_cart_loop(
+        mut self,
+        config: CartLoopConfig,
+        angle: Reference,
+        soft_limit_m: f64,
+    ) -> Self {
+        self.cart = CartLoop::new(config, angle.cart, soft_limit_m, self.period_ns);
+        self.cart.set_angle_reference(angle);
+        self
+    }
+
+    /// New gains and references for the cart's outer loop from the next tick on (a live
+    /// change).
+    pub fn set_cart_loop(&mut self, config: CartLoopConfig, angle: Reference) {
+        self.cart.set(config, angle.cart);
+        self.cart.set_angle_reference(angle);
     }
 
     /// The same, with the law given the rate `estimate` makes from the angle.
@@ -199,22 +328,42 @@ impl<C: Controller> ControlTick<C> {
     /// Answers the state (x1, x2) of tick `k`: the law's output, or `None` when the sample
     /// is not finite or beyond the physical limits (rejected: the law is not stepped).
     pub fn answer(&mut self, k: u64, x1: f64, x2: f64) -> Option<ControlOutput> {
-        let obs = self.validate(k, x1, x2)?;
+        self.answer_sensed(k, &Sensed::angle(x1, x2))
+    }
+
+    /// [`ControlTick::answer`] for a sample that may carry the cart.
+    pub fn answer_sensed(&mut self, k: u64, sensed: &Sensed) -> Option<ControlOutput> {
+        let obs = self.validate_sensed(k, sensed)?;
         Some(self.step(&obs))
+    }
+
+    /// [`ControlTick::validate_sensed`] of the angle and rate alone.
+    pub fn validate(&mut self, k: u64, x1: f64, x2: f64) -> Option<Observation> {
+        self.validate_sensed(k, &Sensed::angle(x1, x2))
+    }
+
+    /// The observation of tick `k` with the cart's outer loop stepped on it, if the
+    /// sample may be used (finite and within the physical limits, see [`ControlTick::validate`]).
+    pub fn validate_sensed(&mut self, k: u64, sensed: &Sensed) -> Option<Observation> {
+        let mut obs = self.validate_angle(k, sensed.x1, sensed.x2)?;
+        if self.cart.is_active() {
+            obs.cart = self.cart.step(obs.t, obs.x1, sensed.x3, sensed.x4);
+        }
+        Some(obs)
     }
 
     /// The observation of tick `k` if the sample may be used: finite and within the
     /// physical limits. With a rate estimator, x2 is not read (it may be NaN): the
     /// estimator takes the angle and gives the rate, which must then be within the limits.
     /// A rejected sample changes nothing but the estimator's state.
-    pub fn validate(&mut self, k: u64, x1: f64, x2: f64) -> Option<Observation> {
+    fn validate_angle(&mut self, k: u64, x1: f64, x2: f64) -> Option<Observation> {
         // t_k from the integer k and the period, as the plant computes it.
         let t = tick_time_s(k, self.period_ns);
         if self.estimator.kind() == RateEstimatorKind::Measured {
             return self
                 .limits
                 .accepts(x1, x2)
-                .then_some(Observation { k, t, x1, x2 });
+                .then_some(Observation::angle(k, t, x1, x2));
         }
         if !self.limits.accepts(x1, 0.0) {
             return None;
@@ -238,7 +387,7 @@ impl<C: Controller> ControlTick<C> {
             self.estimator.reset();
             return None;
         }
-        Some(Observation { k, t, x1, x2 })
+        Some(Observation::angle(k, t, x1, x2))
     }
 
     /// Steps the law on a validated observation; the command is then kept within the
@@ -248,6 +397,16 @@ impl<C: Controller> ControlTick<C> {
         let (u, bits) = self.command_limits.apply(out.u, self.last_u);
         out.u = u;
         out.flags |= bits;
+        if let Some(c) = obs.cart {
+            out.cart = CartSeen {
+                x3_m: c.position_m,
+                x4_m_s: c.velocity_m_s,
+                target_m: c.target_m,
+            };
+            if c.guard {
+                out.flags |= flags::CART_LIMIT;
+            }
+        }
         if u.is_finite() {
             self.last_u = Some(u);
         }
@@ -296,6 +455,16 @@ pub struct Settled {
     pub flags: u32,
     /// |x1| passed the fallen-pendulum limit: the run ends at this tick.
     pub fallen: bool,
+    /// |x3| passed the end of the track (`plant.track-half-length-m`): the run ends at
+    /// this tick.
+    pub track_end: bool,
+}
+
+impl Settled {
+    /// The run ends at this tick: the pendulum fell or the cart reached the track's end.
+    pub fn ends_run(&self) -> bool {
+        self.fallen || self.track_end
+    }
 }
 
 /// The plant's half of a tick: the pendulum, the actuation rules and the limits.
@@ -308,6 +477,8 @@ pub struct PlantTick {
     last_tick: u64,
     /// The plant's own actuator limit: |u applied| at most this (∞: none).
     actuator_u_max: f64,
+    /// |x3| beyond this ends the run (∞: an unlimited track).
+    track_half_length_m: f64,
 }
 
 impl PlantTick {
@@ -327,6 +498,11 @@ impl PlantTick {
             limits,
             last_tick: ticks,
             actuator_u_max: f64::INFINITY,
+            track_half_length_m: if setup.track_half_length_m > 0.0 {
+                setup.track_half_length_m
+            } else {
+                f64::INFINITY
+            },
         }
     }
 
@@ -358,9 +534,15 @@ impl PlantTick {
     }
 
     /// Whether `sample`'s tick is the run's last: tick N, or a tick at which the pendulum
-    /// has fallen (then [`PlantTick::settle`] ends the run there).
+    /// has fallen or the cart has reached the track's end (then [`PlantTick::settle`]
+    /// ends the run there).
     pub fn is_last(&self, sample: &PlantSample) -> bool {
-        sample.k >= self.last_tick || self.limits.fallen(sample.x[0])
+        sample.k >= self.last_tick || self.limits.fallen(sample.x[0]) || self.off_track(sample)
+    }
+
+    /// |x3| is beyond the track's end (or not finite).
+    fn off_track(&self, sample: &PlantSample) -> bool {
+        !(sample.cart[0].abs() <= self.track_half_length_m)
     }
 
     /// The state of the current tick (draws the tick's random values: once per tick).
@@ -375,7 +557,7 @@ impl PlantTick {
             Due::ThisTick(answer) => self.actuation.apply(sample.k, answer),
             Due::Delayed(answer) => self.actuation.apply_due(answer),
         };
-        let mut bits = self.actuator(&mut applied) | sample.state_flags;
+        let mut bits = self.actuator(&mut applied) | telemetry_bits(sample.state_flags);
         if applied.missed {
             bits |= flags::DEADLINE_MISS;
         }
@@ -386,13 +568,18 @@ impl PlantTick {
         if fallen {
             bits |= flags::FALLEN;
         }
-        if !fallen && sample.k < self.last_tick {
+        let track_end = !fallen && self.off_track(sample);
+        if track_end {
+            bits |= flags::TRACK_END;
+        }
+        if !fallen && !track_end && sample.k < self.last_tick {
             self.plant.advance(applied.u);
         }
         Settled {
             applied,
             flags: bits,
             fallen,
+            track_end,
         }
     }
 
@@ -401,15 +588,22 @@ impl PlantTick {
     pub fn skip(&mut self) -> (PlantSample, Settled) {
         let sample = self.plant.sample();
         let mut applied = self.actuation.apply_due(None);
-        let bits = self.actuator(&mut applied) | sample.state_flags;
+        let bits = self.actuator(&mut applied) | telemetry_bits(sample.state_flags);
         self.plant.advance(applied.u);
         let settled = Settled {
             applied,
             flags: flags::DEADLINE_MISS | flags::SKIPPED_TICK | bits,
             fallen: false,
+            track_end: false,
         };
         (sample, settled)
     }
+}
+
+/// The state's bits that the plant's telemetry repeats: all but which of the cart's
+/// values are measured, which only a state carries.
+fn telemetry_bits(state_flags: u32) -> u32 {
+    state_flags & !(flags::CART_POSITION_MEASURED | flags::CART_VELOCITY_MEASURED)
 }
 
 /// How a closed loop ended.
@@ -419,6 +613,8 @@ pub enum LoopEnd {
     Completed,
     /// The pendulum fell at this tick (its row is the last).
     Fallen(u64),
+    /// The cart reached the track's end at this tick (its row is the last).
+    TrackEnd(u64),
     /// `stop` was raised before this tick ran.
     Interrupted(u64),
 }
@@ -450,12 +646,14 @@ pub fn closed_loop_with<C: Controller>(
         }
         before_tick(k, control);
         let sample = plant.sample();
-        let [x1, x2] = sample.measured;
-        let answer = control.answer(k, x1, x2);
+        let answer = control.answer_sensed(k, &sample.sensed());
         let settled = plant.settle(&sample, Due::ThisTick(answer.map(|o| o.u)));
         on_tick(&sample, answer.as_ref(), &settled);
         if settled.fallen {
             return LoopEnd::Fallen(k);
+        }
+        if settled.track_end {
+            return LoopEnd::TrackEnd(k);
         }
     }
     LoopEnd::Completed
@@ -485,6 +683,7 @@ mod tests {
                 h_hat: 0.0,
                 g_used: self.g,
                 flags: 0,
+                cart: CartSeen::NOT_SEEN,
             }
         }
     }
@@ -524,6 +723,51 @@ mod tests {
             again.validate(4, 0.0, f64::NAN),
             model.validate(4, 0.0, f64::NAN)
         );
+    }
+
+    #[test]
+    fn a_cart_past_the_end_of_its_track_ends_the_loop_there_flagged() {
+        // u = −1 N pushes the cart toward +x3 (F = −u = +1 N) on a ±5 cm track; the pole
+        // is held by nothing, but the cart leaves the track long before it falls.
+        let setup = PlantSetup {
+            initial_angle_rad: 0.0,
+            track_half_length_m: 0.05,
+            ..PlantSetup::default()
+        };
+        let limits = StateLimits::default();
+        let mut plant = PlantTick::new(
+            &setup,
+            1_000_000,
+            1,
+            0,
+            FallbackPolicy::Hold,
+            limits,
+            20_000,
+        );
+        let mut control = ControlTick::new(
+            Fixed {
+                u: -1.0,
+                f: 0.0,
+                g: 0.0,
+            },
+            limits,
+            1_000_000,
+        );
+        let mut last = None;
+        let end = closed_loop(
+            &mut plant,
+            &mut control,
+            &AtomicBool::new(false),
+            |s, _, st| {
+                last = Some((s.k, s.cart[0], st.flags));
+            },
+        );
+        let (k, x3, bits) = last.expect("ticks ran");
+        assert_eq!(end, LoopEnd::TrackEnd(k));
+        assert!(x3 > 0.05 && x3 < 0.06, "{x3}");
+        assert!(bits & flags::TRACK_END != 0 && bits & flags::FALLEN == 0);
+        // The telemetry's bits do not repeat which cart values the state carried.
+        assert_eq!(bits & flags::CART_POSITION_MEASURED, 0);
     }
 
     #[test]

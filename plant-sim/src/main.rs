@@ -205,11 +205,12 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
             } else {
                 0
             };
-            port.publish_state(
+            port.publish_cart_state(
                 k,
                 sample.t,
                 x1_published,
                 sample.measured[1],
+                sample.cart_measured,
                 sample.state_flags | last,
             )?
         };
@@ -266,6 +267,15 @@ fn run(instance: &str, config: &Config) -> anyhow::Result<Ended> {
                 "the pendulum fell: |x1| passed limits.fallen-angle-rad"
             );
             // Tick k ran (its row is published): the count of ticks is k + 1.
+            k += 1;
+            break;
+        }
+        if settled.track_end {
+            tracing::error!(
+                tick = k,
+                x3_m = sample.cart[0],
+                "the cart reached the end of its track: |x3| passed plant.track-half-length-m"
+            );
             k += 1;
             break;
         }
@@ -366,6 +376,8 @@ fn telemetry_row(
         t_s: sample.t,
         x1_rad: sample.x[0],
         x2_rad_s: sample.x[1],
+        x3_m: sample.cart[0],
+        x4_m_s: sample.cart[1],
         f: sample.f,
         g: sample.g,
         d: sample.d,

@@ -155,6 +155,10 @@ enum ScenarioArg {
     Pole,
     Rig,
     Encoder,
+    Balance,
+    CartSquare,
+    PaperTrack,
+    RigTrack,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -178,7 +182,12 @@ struct RunArgs {
     /// (m = 0.2 kg, l = 0.6 m in the plant only), noisy (sensor noise σ = 1e-4), pole
     /// (m = 0.5 kg, l = 0.3 m), rig (mc = 10.5 kg, m = 5 kg, l = 0.3 m, the plant's
     /// actuator limited to ±300 N), encoder (4096 counts per revolution, no rate: the
-    /// controller estimates it). Default: the configuration's run.scenario (nominal).
+    /// controller estimates it). On a ±0.4 m track, with the cart's outer loop (cascade
+    /// unless the configuration chose one) and its soft limit 0.1 m inside the ends:
+    /// balance (x1(0) = 3°, reference 0), cart-square (the cart follows ±0.2 m at 0.1 Hz),
+    /// paper-track (the paper's reference 0.1·sin(πt)); rig-track: rig's masses and
+    /// actuator on a ±0.5 m track, the paper's reference. Default: the configuration's
+    /// run.scenario (nominal).
     #[arg(long, value_enum)]
     scenario: Option<ScenarioArg>,
     /// inprocess: one process, no IPC (the pure simulation); lockstep: two processes over
@@ -474,6 +483,10 @@ fn run_config(args: &RunArgs) -> anyhow::Result<Config> {
             ScenarioArg::Pole => Scenario::Pole,
             ScenarioArg::Rig => Scenario::Rig,
             ScenarioArg::Encoder => Scenario::Encoder,
+            ScenarioArg::Balance => Scenario::Balance,
+            ScenarioArg::CartSquare => Scenario::CartSquare,
+            ScenarioArg::PaperTrack => Scenario::PaperTrack,
+            ScenarioArg::RigTrack => Scenario::RigTrack,
         };
         config.apply_scenario(scenario);
     }
@@ -861,6 +874,13 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     let mut report = Report::from_tracking(&config, end.tracking, timing, faults, interrupted)
         .ended(&ending)
         .with_operator(&end.operator, end.estop_ticks, config_at_end);
+    report.cart = end.cart;
+    let report = report.ended_by_track();
+    let track_end = report
+        .cart
+        .track_end_tick
+        .filter(|_| report.ended_by == "track-end");
+    let mut report = report;
     report.complete = end.failure.is_none();
     report.recorded_ticks = end.rows;
     report.ticks = end.rows;
@@ -902,6 +922,15 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
             "afsmc: the pendulum fell at tick {k} (t = {} s): |x1| passed limits.fallen-angle-rad = {} rad",
             afsmc_common::time::tick_time_s(k, config.timing.period_ns),
             config.limits.fallen_angle_rad
+        );
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(k) = track_end {
+        eprintln!(
+            "afsmc: the cart reached the end of its track at tick {k} (t = {} s): |x3| passed \
+             plant.track-half-length-m = {} m",
+            afsmc_common::time::tick_time_s(k, config.timing.period_ns),
+            config.plant.track_half_length_m
         );
         return Ok(ExitCode::from(1));
     }
