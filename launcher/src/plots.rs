@@ -674,6 +674,52 @@ pub fn write_run_plots(
             ],
         ),
     )?;
+
+    // The cart, where the plant sent it: its position against its target and the track.
+    if report.cart.seen {
+        let mut series = vec![
+            Series::new("x3, cart position", PALETTE[0], column(rows, |r| r.x3)),
+            Series::new(
+                "x3d, the cart's target",
+                PALETTE[1],
+                controller_column(rows, |c| c.x3d),
+            )
+            .dashed(),
+        ];
+        let track = report
+            .config
+            .pointer("/plant/track-half-length-m")
+            .and_then(serde_json::Value::as_f64)
+            .filter(|l| *l > 0.0);
+        if let Some(l) = track {
+            for (sign, label) in [(1.0, "end of the track"), (-1.0, "")] {
+                series.push(
+                    Series::new(
+                        label,
+                        PALETTE[3],
+                        vec![(full.0, sign * l), (full.1, sign * l)],
+                    )
+                    .width(1),
+                );
+            }
+        }
+        emit(
+            "cart.png",
+            "The cart's position x3 on its track against its target x3d (where an outer loop \
+             set one) and the track's ends (where the track is finite)."
+                .into(),
+            format!("Cart position x3 — {who}"),
+            vec![Panel {
+                caption: format!("whole run{epoch_note}"),
+                x_label: x_label.clone(),
+                y_label: "x3 (m)".into(),
+                x_range: full,
+                series,
+                empty_note: "no cart".into(),
+                include_zero: true,
+            }],
+        )?;
+    }
     Ok(figures)
 }
 

@@ -75,6 +75,12 @@ struct StateMessage {
     xd: f64,
     /// Tracking error xd − x1 (rad).
     e: f64,
+    /// The cart's true position on its track (m); null from a plant without a cart.
+    #[schemars(required)]
+    x3: Option<f64>,
+    /// The cart's true velocity (m/s); null from a plant without a cart.
+    #[schemars(required)]
+    x4: Option<f64>,
 }
 
 /// `/afsmc/control`: the controller's u and the u the plant applied at one tick.
@@ -119,12 +125,20 @@ struct TelemetryMessage {
     /// The switching term ĥ (rad/s²).
     #[schemars(required)]
     h_hat: Option<f64>,
+    /// The cart's target x3d (m); null where no outer loop set one.
+    #[schemars(required)]
+    x3d: Option<f64>,
     /// The plant's true f (rad/s²).
     f: f64,
     /// The plant's true g (rad/(s²·N)).
     g: f64,
     /// Status bits of docs/wire.md, plant and controller OR-ed.
     flags: u32,
+}
+
+/// A value that JSON can hold: NaN (not sent, not set) is null.
+fn finite(v: f64) -> Option<f64> {
+    (!v.is_nan()).then_some(v)
 }
 
 /// The JSON schema (draft 2020-12) of one message type, derived from its fields.
@@ -397,6 +411,8 @@ impl McapStream {
                 x2: row.x2,
                 xd: row.xd,
                 e: row.e,
+                x3: finite(row.x3),
+                x4: finite(row.x4),
             },
             &ControlMessage {
                 epoch: row.epoch,
@@ -414,6 +430,7 @@ impl McapStream {
                 f_hat: c.map(|c| c.f_hat),
                 g_hat: c.map(|c| c.g_hat),
                 h_hat: c.map(|c| c.h_hat),
+                x3d: c.and_then(|c| finite(c.x3d)),
                 f: row.f,
                 g: row.g,
                 flags: row.flags,

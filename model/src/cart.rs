@@ -316,7 +316,7 @@ mod tests {
         // Right of the centre: lean left, to accelerate the cart back.
         let c = cart.step(0.0, 0.0, 0.1, 0.0).expect("active");
         assert!(c.shift.xd < 0.0);
-        assert_eq!(c.shift.xd, -0.2 / 9.8);
+        assert_eq!(c.shift.xd, -config.position_gain * 0.1 / 9.8);
         // Far out: the shift is held to max-angle-shift-rad.
         let c = cart.step(0.001, 0.0, 10.0, 0.0).expect("active");
         assert_eq!(c.shift.xd, -config.max_angle_shift_rad);
@@ -353,7 +353,8 @@ mod tests {
             last = p;
         }
         // It settles on the angle the cart needs.
-        assert!((last.xd - (-2.0 * 0.05 / 9.8)).abs() < 1e-6, "{}", last.xd);
+        let needed = -config.position_gain * 0.05 / 9.8;
+        assert!((last.xd - needed).abs() < 1e-6, "{}", last.xd);
     }
 
     #[test]
