@@ -415,6 +415,34 @@ mod tests {
     }
 
     #[test]
+    fn a_live_safe_value_or_u_max_that_leaves_the_safe_value_beyond_the_actuator_is_refused() {
+        let config = Config::default();
+        let e = apply(&config, &pairs(&["controller.safe-u=1e9"]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("controller.safe-u") && e.contains("at most 50"),
+            "{e}"
+        );
+        let (at_bound, _) = apply(&config, &pairs(&["controller.safe-u=-50"])).unwrap();
+        // Lowering u-max below the safe value in force is refused too, naming safe-u;
+        // both in one change, consistent, are taken.
+        let e = apply(&at_bound, &pairs(&["controller.afsmc.u-max=10"]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("controller.safe-u") && e.contains("at most 10"),
+            "{e}"
+        );
+        let (both, _) = apply(
+            &at_bound,
+            &pairs(&["controller.afsmc.u-max=10", "controller.safe-u=-10"]),
+        )
+        .unwrap();
+        assert_eq!(both.controller.safe_u, -10.0);
+    }
+
+    #[test]
     fn every_live_key_is_a_number_of_the_schema() {
         let config = Config::default();
         for k in LIVE_KEYS {

@@ -388,3 +388,63 @@ fn three_of_the_plant_models_four_keys_are_accepted() {
     assert_eq!(c.plant.model.cart_mass_kg, 2.0);
     assert_eq!(c.plant.model.gravity_m_s2, paper.plant.model.gravity_m_s2);
 }
+
+#[test]
+fn a_safe_value_beyond_the_actuator_is_refused_saying_what_the_bound_protects() {
+    // The case: safe-u = 1e9 with u-max at its default 50.
+    let e = Config::layered(None, Some(&file("[controller]\nsafe-u = 1e9\n")))
+        .unwrap()
+        .validate()
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("controller.safe-u") && e.contains("at most 50") && e.contains("estop"),
+        "{e}"
+    );
+    // At the bound, on either side, it is accepted; just beyond, refused.
+    for (u, ok) in [
+        (50.0, true),
+        (-50.0, true),
+        (50.000001, false),
+        (-50.1, false),
+    ] {
+        let c =
+            Config::layered(None, Some(&file(&format!("[controller]\nsafe-u = {u}\n")))).unwrap();
+        assert_eq!(c.validate().is_ok(), ok, "safe-u = {u}");
+    }
+    // A lower u-max takes the bound with it, with saturation off too.
+    let c = Config::layered(
+        None,
+        Some(&file(
+            "[controller]\nsafe-u = 20.0\n[controller.afsmc]\nu-max = 10.0\n",
+        )),
+    )
+    .unwrap();
+    assert!(c.validate().is_err());
+    let paper =
+        Config::layered(Some("paper"), Some(&file("[controller]\nsafe-u = 60.0\n"))).unwrap();
+    assert!(!paper.controller.afsmc.saturation);
+    let e = paper.validate().unwrap_err().to_string();
+    assert!(e.contains("controller.safe-u"), "{e}");
+    // The plant's own actuator limit, when set below u-max, is the bound, named.
+    let c = Config::layered(
+        None,
+        Some(&file(
+            "[controller]\nsafe-u = 5.0\n[plant]\nactuator-u-max = 4.0\n",
+        )),
+    )
+    .unwrap();
+    let e = c.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("plant.actuator-u-max") && e.contains("at most 4"),
+        "{e}"
+    );
+    let c = Config::layered(
+        None,
+        Some(&file(
+            "[controller]\nsafe-u = -4.0\n[plant]\nactuator-u-max = 4.0\n",
+        )),
+    )
+    .unwrap();
+    c.validate().unwrap();
+}

@@ -118,12 +118,6 @@ impl Config {
             c.k1.to_string(),
             "a finite number > 0",
         );
-        check(
-            c.safe_u.is_finite(),
-            "controller.safe-u",
-            c.safe_u.to_string(),
-            "a finite number",
-        );
         let a = &c.afsmc;
         for (key, v) in [
             ("controller.afsmc.r1", a.r1),
@@ -275,6 +269,21 @@ impl Config {
             "plant.actuator-u-max",
             p.actuator_u_max.to_string(),
             "a finite force in N >= 0 (0: no limit at the plant)",
+        );
+        // The values the controller applies on its own, not the law: safe-u (the watchdog's
+        // safe state, an estop, a full disk's safe state, a non-finite u replaced). Each
+        // must be a force the actuator may take.
+        let (bound, what) = self.own_output_bound();
+        check(
+            c.safe_u.is_finite() && c.safe_u.abs() <= bound,
+            "controller.safe-u",
+            c.safe_u.to_string(),
+            &format!(
+                "a finite force in N with |safe-u| at most {bound} ({what}): the controller \
+                 applies it on its own, in its safe state when the plant falls silent, during \
+                 an `afsmc estop` and in place of a u that is not finite, and the law's \
+                 saturation never clips it"
+            ),
         );
         let l = &self.limits;
         check(
@@ -560,6 +569,58 @@ impl Config {
             Ok(())
         } else {
             Err(ConfigError::Invalid(bad))
+        }
+    }
+}
+
+/// Every key whose value reaches the actuator, with how. The first is a force the
+/// controller applies on its own, bounded by [`Config::own_output_bound`]; the others bound
+/// or shape the law's command, or choose what the plant applies without one.
+pub const ACTUATOR_KEYS: &[(&str, &str)] = &[
+    (
+        "controller.safe-u",
+        "applied by the controller on its own: its safe state when the plant falls silent \
+         (timing.watchdog-ns), an `afsmc estop`, the safe state of a full disk \
+         (supervision.safe-state-when-unrecorded), a u that is not finite replaced",
+    ),
+    (
+        "controller.afsmc.u-max",
+        "the law's command is within ±u-max (with saturation on), and the bound on safe-u",
+    ),
+    (
+        "controller.afsmc.saturation",
+        "whether the law's command is clipped to ±u-max",
+    ),
+    (
+        "controller.afsmc.u-rate-max-per-tick",
+        "|Δu| per tick of the law's command",
+    ),
+    (
+        "plant.actuator-u-max",
+        "the plant applies at most ±this, whoever sent u; the bound on safe-u when below u-max",
+    ),
+    (
+        "timing.fallback",
+        "what the plant applies on a tick without a control in time: the last applied u \
+         (hold) or 0 (zero), both within the bounds above",
+    ),
+];
+
+impl Config {
+    /// The bound on every value the controller applies on its own (`controller.safe-u`),
+    /// and where it comes from: u-max, the actuator's limit (with saturation off too: the
+    /// law's command is then unclipped, but a value the controller chooses itself is
+    /// not the law's), or the plant's actuator limit when one is set below it.
+    pub fn own_output_bound(&self) -> (f64, String) {
+        let u_max = self.controller.afsmc.u_max;
+        let actuator = self.plant.actuator_u_max;
+        if actuator > 0.0 && actuator < u_max {
+            (
+                actuator,
+                format!("plant.actuator-u-max, the plant's actuator limit, below u-max = {u_max}"),
+            )
+        } else {
+            (u_max, "controller.afsmc.u-max, the actuator's limit".into())
         }
     }
 }
