@@ -16,7 +16,8 @@
 //! - [`time`]: the tick grid and durations as people write them;
 //! - [`realtime`]: CPU affinity, SCHED_FIFO and mlockall for a process;
 //! - [`logging`]: the one way every binary logs;
-//! - [`operator`]: the commands an operator sends a running controller, and their events.
+//! - [`operator`]: the commands an operator sends a running controller, and their events;
+//! - [`bounded`]: reading a file up to a stated size.
 //!
 //! ```
 //! use afsmc_common::fuzzy::{paper_state_basis, Basis, FuzzyBasis, Normalisation};
@@ -26,6 +27,7 @@
 //! assert!((out.sum() - 1.0).abs() < 1e-12);
 //! ```
 
+pub mod bounded;
 pub mod control_port;
 pub mod flags;
 pub mod fuzzy;

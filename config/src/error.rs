@@ -17,12 +17,9 @@ impl std::fmt::Display for Invalid {
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read the configuration file {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    /// The file could not be read, or is larger than a configuration is read up to.
+    #[error(transparent)]
+    Read(#[from] afsmc_common::bounded::BoundedReadError),
     /// The text is not TOML, or a key is unknown or has the wrong type.
     #[error("{origin}: {key_hint}{message}")]
     Parse {

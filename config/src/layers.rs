@@ -101,12 +101,11 @@ pub struct ConfigFile {
 }
 
 impl ConfigFile {
-    /// Reads the file at `path`.
+    /// Reads the file at `path`, refusing one beyond
+    /// [`CONFIG_MAX_BYTES`](afsmc_common::bounded::CONFIG_MAX_BYTES) (1 MiB).
     pub fn read(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
+        use afsmc_common::bounded;
+        let text = bounded::read_text(path, "configuration file", bounded::CONFIG_MAX_BYTES)?;
         Ok(Self {
             origin: path.display().to_string(),
             text,

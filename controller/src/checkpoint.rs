@@ -36,11 +36,9 @@ struct OnDisk {
 /// Why a checkpoint could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
-    #[error("cannot read the checkpoint {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
+    /// It could not be read, or is larger than a checkpoint is read up to.
+    #[error(transparent)]
+    Read(#[from] afsmc_common::bounded::BoundedReadError),
     #[error("the checkpoint {path} is not a θ checkpoint: {detail}")]
     Format { path: String, detail: String },
 }
@@ -71,15 +69,11 @@ pub fn write(path: &Path, instance: &str, snapshot: &Snapshot) -> std::io::Resul
 /// Reads the checkpoint at `path` if it belongs to `instance`; `Ok(None)` if there is none
 /// or it is another instance's.
 pub fn read(path: &Path, instance: &str) -> Result<Option<Snapshot>, CheckpointError> {
-    let text = match std::fs::read_to_string(path) {
+    use afsmc_common::bounded;
+    let text = match bounded::read_text(path, "θ checkpoint", bounded::CHECKPOINT_MAX_BYTES) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(source) => {
-            return Err(CheckpointError::Read {
-                path: path.display().to_string(),
-                source,
-            })
-        }
+        Err(e) if e.io_kind() == Some(std::io::ErrorKind::NotFound) => return Ok(None),
+        Err(e) => return Err(e.into()),
     };
     let on_disk: OnDisk = serde_json::from_str(&text).map_err(|e| CheckpointError::Format {
         path: path.display().to_string(),

@@ -180,3 +180,66 @@ fn a_file_naming_three_of_the_plant_models_four_keys_runs() {
     );
     assert_eq!(code, 0, "{text}");
 }
+
+#[test]
+fn a_safe_value_beyond_u_max_is_refused_by_config_check() {
+    let (code, text) = check("safeu", "[controller]\nsafe-u = 1e9\n");
+    assert_eq!(code, 2, "{text}");
+    assert!(
+        text.contains("controller.safe-u") && text.contains("u-max") && text.contains("estop"),
+        "{text}"
+    );
+}
+
+/// A configuration that does not end (a device) or a sparse file of 1 GB is refused at
+/// the bound, naming it, exit 2 (before: `--config /dev/zero` read 23.7 GB and was killed
+/// by the kernel, exit 137, no message). The time taken is printed, not asserted.
+#[test]
+fn an_endless_or_huge_configuration_is_refused_at_its_bound_naming_it() {
+    let dir = scratch("config-huge");
+    let sparse = dir.join("sparse.toml");
+    let file = std::fs::File::create(&sparse).unwrap();
+    file.set_len(1 << 30).unwrap();
+    drop(file);
+    let out_dir = dir.join("out").display().to_string();
+    for (what, path) in [
+        ("/dev/zero", std::path::PathBuf::from("/dev/zero")),
+        ("a sparse 1 GB file", sparse.clone()),
+    ] {
+        for args in [
+            vec!["config".to_string(), "check".into()],
+            vec![
+                "run".to_string(),
+                "--mode".into(),
+                "inprocess".into(),
+                "--out".into(),
+                out_dir.clone(),
+                "--config".into(),
+            ],
+        ] {
+            let start = std::time::Instant::now();
+            let out = Command::new(bin("afsmc"))
+                .args(&args)
+                .arg(&path)
+                .output()
+                .unwrap();
+            let took = start.elapsed();
+            let text = String::from_utf8_lossy(&out.stderr).to_string();
+            println!(
+                "{} {what}: exit {:?} in {took:?}",
+                args[0],
+                out.status.code()
+            );
+            assert_eq!(out.status.code(), Some(2), "{what}: {text}");
+            assert!(
+                text.contains(&path.display().to_string()) && text.contains("1 MiB"),
+                "{what}: {text}"
+            );
+        }
+    }
+    assert!(
+        !std::path::Path::new(&out_dir).join("report.json").exists(),
+        "nothing ran"
+    );
+    let _ = std::fs::remove_file(&sparse);
+}

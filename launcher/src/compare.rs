@@ -14,12 +14,12 @@ use crate::report_md::cell;
 /// Why runs could not be compared.
 #[derive(Debug, thiserror::Error)]
 pub enum CompareError {
-    /// A run folder lacks a file or it cannot be read.
-    #[error("cannot read {path}: {source} (is it a folder written by `afsmc run`?)")]
+    /// A run folder lacks a file, it cannot be read, or it is larger than such a file
+    /// is read up to.
+    #[error("{source} (is it a folder written by `afsmc run`?)")]
     Read {
-        path: String,
-        #[source]
-        source: std::io::Error,
+        #[from]
+        source: afsmc_common::bounded::BoundedReadError,
     },
     /// `report.json` is not JSON.
     #[error("{path} is not a report: {source}")]
@@ -68,23 +68,55 @@ impl RunData {
 
 /// Reads `report.json` and `telemetry.csv` of a run folder.
 pub fn load_run(dir: &Path) -> Result<RunData, CompareError> {
-    let read = |file: &str| {
-        let path = dir.join(file);
-        std::fs::read_to_string(&path).map_err(|source| CompareError::Read {
-            path: path.display().to_string(),
-            source,
-        })
-    };
+    use afsmc_common::bounded;
+    use std::io::BufRead as _;
     let report_path = dir.join("report.json");
+    let text = bounded::read_text(&report_path, "run report", bounded::REPORT_MAX_BYTES)?;
     let report: serde_json::Value =
-        serde_json::from_str(&read("report.json")?).map_err(|source| CompareError::Json {
+        serde_json::from_str(&text).map_err(|source| CompareError::Json {
             path: report_path.display().to_string(),
             source,
         })?;
-    let csv_path = dir.join("telemetry.csv").display().to_string();
-    let csv = read("telemetry.csv")?;
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let csv_file = dir.join("telemetry.csv");
+    let csv_path = csv_file.display().to_string();
+    // Read a line at a time: the rows kept are a fifth of the text.
+    let mut csv = std::io::BufReader::new(bounded::open(
+        &csv_file,
+        "telemetry file",
+        bounded::TELEMETRY_MAX_BYTES,
+    )?);
+    // A row is about 200 bytes; a line far longer is not one (a file of zeros, say).
+    const LINE_MAX_BYTES: u64 = 64 << 10;
+    let mut line = String::new();
+    let mut next_line = |line: &mut String| -> Result<bool, CompareError> {
+        line.clear();
+        match std::io::Read::take(&mut csv, LINE_MAX_BYTES).read_line(line) {
+            Ok(0) => Ok(false),
+            Ok(_) if !line.ends_with('\n') && line.len() as u64 >= LINE_MAX_BYTES => {
+                Err(CompareError::Csv {
+                    path: csv_path.clone(),
+                    detail: format!(
+                        "a line of more than {} bytes: not a telemetry row",
+                        LINE_MAX_BYTES
+                    ),
+                })
+            }
+            Ok(_) => {
+                while line.ends_with('\n') || line.ends_with('\r') {
+                    line.pop();
+                }
+                Ok(true)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidData => Err(CompareError::Csv {
+                path: csv_path.clone(),
+                detail: "not UTF-8 text".into(),
+            }),
+            Err(e) => Err(csv.get_ref().error(e).into()),
+        }
+    };
+    next_line(&mut line)?;
+    let header_line = std::mem::take(&mut line);
+    let header: Vec<&str> = header_line.split(',').collect();
     let index = |name: &str| {
         header
             .iter()
@@ -102,11 +134,13 @@ pub fn load_run(dir: &Path) -> Result<RunData, CompareError> {
         index("u")?,
     ];
     let mut rows: Vec<(u64, [f64; 4])> = Vec::new();
-    for (n, line) in lines.enumerate() {
+    let mut n = 0;
+    while next_line(&mut line)? {
+        n += 1;
         let fields: Vec<&str> = line.split(',').collect();
         let bad = |what: &str| CompareError::Csv {
             path: csv_path.clone(),
-            detail: format!("line {}: {what}", n + 2),
+            detail: format!("line {}: {what}", n + 1),
         };
         let get = |i: usize| fields.get(i).copied().ok_or_else(|| bad("too few fields"));
         let num = |i: usize| -> Result<f64, CompareError> {
@@ -372,4 +406,44 @@ pub fn compare(dirs: &[PathBuf], out_png: &Path) -> Result<String, CompareError>
         .collect::<Result<Vec<_>, _>>()?;
     plot_overlay(out_png, &runs)?;
     Ok(metrics_table(&runs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_folder_whose_files_go_beyond_their_bounds_is_refused_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("afsmc-compare-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let report = dir.join("report.json");
+        let csv = dir.join("telemetry.csv");
+        std::fs::write(&report, r#"{"controller": "afsmc"}"#).unwrap();
+        std::fs::write(
+            &csv,
+            format!(
+                "{}\n0,0,0,0.1,0,0,0.1,0,1,1,0,0,0,0,0,0\n",
+                crate::record::CSV_HEADER
+            ),
+        )
+        .unwrap();
+        let run = load_run(&dir).unwrap();
+        assert_eq!(run.t.len(), 1);
+        // A sparse report beyond 16 MiB: refused by its size, not read.
+        std::fs::File::create(&report)
+            .unwrap()
+            .set_len(afsmc_common::bounded::REPORT_MAX_BYTES + 1)
+            .unwrap();
+        let e = load_run(&dir).unwrap_err().to_string();
+        assert!(e.contains("report.json") && e.contains("16 MiB"), "{e}");
+        // A telemetry line that does not end (zeros): refused at 64 KiB, not read on.
+        std::fs::write(&report, r#"{"controller": "afsmc"}"#).unwrap();
+        std::fs::write(&csv, vec![0u8; 1 << 20]).unwrap();
+        let e = load_run(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("telemetry.csv") && e.contains("not a telemetry row"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use afsmc_common::bounded;
 use afsmc_common::wire::check_instance_name;
 use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, PlantKind, Scenario};
 use afsmc_launcher::inprocess::run_inprocess_streaming;
@@ -704,7 +705,7 @@ fn resume_theta(
     let target = PathBuf::from(&config.controller.checkpoint_file);
     let Some(from) = from else {
         let resumes = config.controller.resume_from_checkpoint
-            && std::fs::read_to_string(&target)
+            && bounded::read_text(&target, "θ checkpoint", bounded::CHECKPOINT_MAX_BYTES)
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
                 .is_some_and(|v| v["instance"] == instance);
@@ -721,12 +722,8 @@ fn resume_theta(
              set it to true (or leave it out) to resume",
         ));
     }
-    let text = std::fs::read_to_string(from).map_err(|e| {
-        usage(format!(
-            "--resume-theta {}: cannot read it: {e}",
-            from.display()
-        ))
-    })?;
+    let text = bounded::read_text(from, "θ checkpoint", bounded::CHECKPOINT_MAX_BYTES)
+        .map_err(|e| usage(format!("--resume-theta: {e}")))?;
     let mut checkpoint: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
         usage(format!(
             "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
