@@ -160,6 +160,28 @@ fn the_same_instance_twice_is_refused_naming_the_holder() {
         said.contains(&a.pid().to_string()) && said.contains("already"),
         "names the holder: {said}"
     );
+    // A refused run is not a completed one: exit 1, said so, and its folder says so too
+    // (before: report.json said "completed", "every tick ran", beside an empty
+    // telemetry.csv and recording.mcap).
+    assert_eq!(b.status.code(), Some(1), "{said}");
+    let last = said.lines().last().unwrap_or("");
+    assert!(
+        last.starts_with("afsmc: the run was refused before tick 0"),
+        "{said}"
+    );
+    let refused = report(std::path::Path::new(&out_b));
+    assert_eq!(refused["ended_by"], "refused", "{refused}");
+    assert_eq!(refused["schema"], "afsmc-report/4");
+    assert_eq!(refused["ticks"], 0);
+    assert_eq!(refused["interrupted"], true);
+    let detail = refused["ended_detail"].as_str().unwrap_or("");
+    assert!(detail.contains(&a.pid().to_string()), "{detail}");
+    for empty in ["telemetry.csv", "recording.mcap", "report.md"] {
+        assert!(
+            !std::path::Path::new(&out_b).join(empty).exists(),
+            "{empty} of a refused run"
+        );
+    }
     assert_eq!(
         a.wait(BOUND).code(),
         Some(0),

@@ -70,7 +70,7 @@ fn inprocess_reports_follow_the_spec_for_both_profiles() {
             &[],
         );
         let r = report(&dir);
-        assert_eq!(r["schema"], "afsmc-report/3");
+        assert_eq!(r["schema"], "afsmc-report/4");
         assert_eq!(r["complete"], true);
         assert_eq!(r["profile"], profile);
         assert_eq!(r["ticks"], 20001, "the ticks that ran, k = 0..=N");

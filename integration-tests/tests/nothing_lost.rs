@@ -143,7 +143,7 @@ fn a_killed_launcher_leaves_every_row_up_to_its_last_flush() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap())
             .expect("report.json is whole JSON");
-    assert_eq!(report["schema"], "afsmc-report/3");
+    assert_eq!(report["schema"], "afsmc-report/4");
     assert_eq!(
         report["complete"], false,
         "a killed run's report is incomplete"

@@ -84,7 +84,7 @@ fn a_scheduled_change_is_recorded_alike_in_lockstep_and_in_process() {
         assert_nothing_left(&inst);
 
         let r = report(&out);
-        assert_eq!(r["schema"], "afsmc-report/3", "{mode}");
+        assert_eq!(r["schema"], "afsmc-report/4", "{mode}");
         assert_eq!(r["ended_by"], "completed", "{mode}");
         let events = r["operator"]["events"].as_array().unwrap().clone();
         assert_eq!(events.len(), 1, "{mode}: {events:?}");

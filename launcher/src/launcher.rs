@@ -1173,7 +1173,18 @@ pub fn run_two_process(
                 restarts[which],
                 sv.max_restarts
             );
-            *child = start_child(name)?;
+            match start_child(name) {
+                Ok(new) => *child = new,
+                Err(e) => {
+                    // The run has run: it ends as the child's death, with why it stays dead.
+                    let why = format!("the {name} could not be restarted: {e:#}");
+                    tracing::error!("{why}");
+                    faults.event(last_tick.unwrap_or(0), event_kind::CHILD_EXIT, why.clone());
+                    failure = Some(why);
+                    child.recorded = true;
+                    break;
+                }
+            }
             if which == 1 {
                 // The new controller reads config.toml again: earlier changes are gone.
                 rows_out.release(&mut collected, config, false, writer.as_ref(), &faults);

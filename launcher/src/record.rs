@@ -331,7 +331,7 @@ pub struct RecordingCost {
 /// ran, `configured_ticks` the ones asked for, `ended_by` says how the run ended, and
 /// `interrupted` is true whenever it did not complete. Version 3: the `operator` section
 /// (what the operator changed and commanded) and the ending `operator-stop`.
-pub const REPORT_SCHEMA: &str = "afsmc-report/3";
+pub const REPORT_SCHEMA: &str = "afsmc-report/4";
 
 /// How many operator events a run lists in report.json (`operator.event_count` counts
 /// them all): the launcher's memory and the report stay bounded whatever a script sends.
@@ -545,6 +545,8 @@ pub enum Ending {
     Stall(String),
     /// `afsmc stop` (from process `by_pid`) took effect at tick `tick`.
     OperatorStop { by_pid: u32, tick: u64 },
+    /// The run never started: refused before tick 0, for this reason.
+    Refused(String),
 }
 
 impl Ending {
@@ -556,6 +558,7 @@ impl Ending {
             Ending::ChildDeath(_) => "child-death",
             Ending::Stall(_) => "stall",
             Ending::OperatorStop { .. } => "operator-stop",
+            Ending::Refused(_) => "refused",
         }
     }
 
@@ -569,6 +572,7 @@ impl Ending {
                 afsmc_common::time::tick_time_s(*k, period_ns)
             ),
             Ending::ChildDeath(why) | Ending::Stall(why) => why.clone(),
+            Ending::Refused(why) => format!("refused before tick 0: {why}"),
             Ending::OperatorStop { by_pid, tick } => {
                 format!("stopped by `afsmc stop` (pid {by_pid}) at tick {tick}")
             }
@@ -1050,7 +1054,7 @@ mod tests {
                 tick: 7000,
             })
             .with_operator(&log, 3, Some(CONFIG_AT_END.into()));
-        assert_eq!(report.schema, "afsmc-report/3");
+        assert_eq!(report.schema, "afsmc-report/4");
         assert_eq!(report.ended_by, "operator-stop");
         assert_eq!(
             report.ended_detail,

@@ -814,7 +814,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 None,
             )
         } else {
-            let o = launcher::run_two_process(
+            let launched = launcher::run_two_process(
                 &config,
                 &out.join("config.toml"),
                 &out,
@@ -826,7 +826,13 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                     ..launcher::LaunchOptions::default()
                 },
                 &stop,
-            )?;
+            );
+            // Every error out of the launcher comes before tick 0 (a child that cannot be
+            // restarted during the run ends it as a child's death): the run never started.
+            let o = match launched {
+                Ok(o) => o,
+                Err(e) => return refused_run(&config, &out, start_unix_ns, &e),
+            };
             (
                 o.sink,
                 o.timing,
@@ -903,6 +909,40 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A run refused before tick 0 (its instance taken, its root folder another user's, a
+/// service of it held by another process, a daemon missing): report.json says so
+/// (`"ended_by": "refused"`, why, no tick), the empty telemetry.csv and recording.mcap
+/// opened for it are removed, and nothing is printed as if it had run. Exit 1.
+fn refused_run(
+    config: &Config,
+    out: &Path,
+    start_unix_ns: u64,
+    why: &launcher::LaunchError,
+) -> anyhow::Result<ExitCode> {
+    let why = format!("{why:#}");
+    let mut report = Report::from_tracking(
+        config,
+        afsmc_launcher::TrackingMetrics::default(),
+        Timing::default(),
+        afsmc_launcher::record::Faults::default(),
+        true,
+    )
+    .ended(&Ending::Refused(why.clone()));
+    report.start_unix_ns = start_unix_ns;
+    for empty in ["telemetry.csv", "recording.mcap"] {
+        let _ = std::fs::remove_file(out.join(empty));
+    }
+    let written = match report.write(&out.join("report.json")) {
+        Ok(()) => format!("{} says so", out.join("report.json").display()),
+        Err(e) => format!(
+            "and {} could not be written: {e}",
+            out.join("report.json").display()
+        ),
+    };
+    eprintln!("afsmc: the run was refused before tick 0: {why}; nothing ran ({written})");
+    Ok(ExitCode::from(1))
 }
 
 /// The soak's command line as soak.md states it: every option that changes what was
