@@ -337,6 +337,10 @@ pub type ActiveRequest = iceoryx2::active_request::ActiveRequest<
     (),
 >;
 
+/// The command service of an instance.
+pub type CommandService =
+    RequestResponseService<ipc::Service, OperatorRequest, (), OperatorResponse, ()>;
+
 /// Opens (or creates) the instance's command service.
 pub fn open_commands(
     node: &Node<ipc::Service>,
@@ -357,6 +361,25 @@ pub fn open_commands(
         .map_err(|e| IpcError::service(&name, e))?;
     iox::guard_shared_memory()?;
     Ok(service)
+}
+
+/// The pid of the node whose client sent `active`, as the command service lists it (the
+/// channel the request came through, not what the request declares).
+pub fn sender_pid(commands: &CommandService, active: &ActiveRequest) -> Option<u32> {
+    let client = active.header().client_id();
+    let mut pid = None;
+    commands.dynamic_config().list_clients(|d| {
+        if d.client_id == client {
+            pid = d
+                .node_id
+                .pid::<ipc::Service>()
+                .ok()
+                .map(|p| p.value() as u32);
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    pid
 }
 
 /// Opens (or creates) the instance's event service.

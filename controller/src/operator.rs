@@ -191,6 +191,23 @@ fn anyhow_like(e: &IpcError) -> String {
     s
 }
 
+/// Why a request whose sender is not the process it names is refused.
+fn sender_mismatch(req: &OperatorRequest, found: Option<u32>) -> String {
+    match found {
+        Some(pid) => format!(
+            "the request says it comes from pid {}, but its sender on the command \
+             service is process {pid}; a command is recorded with the sender's own pid, never \
+             one it declares",
+            req.client_pid
+        ),
+        None => format!(
+            "the request (saying pid {}) has no sender on the command service to \
+             record it by",
+            req.client_pid
+        ),
+    }
+}
+
 /// How long a command for the next tick may wait for it before the sender is told it is
 /// queued.
 const QUEUED_AFTER: Duration = Duration::from_secs(1);
@@ -306,13 +323,23 @@ fn serve(
                         );
                         continue;
                     }
+                    // Who sent it is what the command service knows of the client's
+                    // node, not what the request says: the record tells a schedule
+                    // (pid 0, staged above) from a request by the channel.
+                    let by_pid = match operator::sender_pid(&commands, &active) {
+                        Some(pid) if pid != 0 && pid == req.client_pid => pid,
+                        found => {
+                            answer_now(&active, Outcome::Refused, &sender_mismatch(&req, found));
+                            continue;
+                        }
+                    };
                     let id = next_id;
                     next_id += 1;
                     let mut flight = InFlight {
                         id,
                         request: None,
                         command,
-                        by_pid: req.client_pid,
+                        by_pid,
                         by_uid: req.client_uid,
                         pairs: Vec::new(),
                         changes: Vec::new(),

@@ -9,6 +9,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use afsmc_common::operator::{self, Command as OpCommand, OperatorRequest, Outcome, NEXT_TICK};
 use integration_tests::{
     assert_nothing_left, bin, columns, config_file, instance, report, run_afsmc, scratch,
     start_afsmc, telemetry_lines, wait_for_child,
@@ -106,6 +107,34 @@ fn a_live_change_equals_the_same_change_scheduled_and_refused_ones_change_nothin
     let (code, _, err) = afsmc(&["set", "--instance", &inst, "controller.k1"]);
     assert_eq!(code, 2, "{err}");
     another_user_cannot_operate(&inst);
+    // A safe value beyond u-max is refused live, as in a file (before: accepted, and an
+    // estop then applied u = 1e9).
+    let (code, _, err) = afsmc(&["set", "--instance", &inst, "controller.safe-u=1e9"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("controller.safe-u") && err.contains("at most 50"),
+        "{err}"
+    );
+    // A request that declares a pid not its own (0 was recorded as "schedule") is
+    // refused, naming the sender's own pid as the command service knows it.
+    for declared in [0, 1] {
+        let mut forged =
+            OperatorRequest::new(OpCommand::Set, "controller.k1=4", NEXT_TICK).unwrap();
+        forged.client_pid = declared;
+        let answer = operator::request(&inst, forged, Duration::from_secs(60)).unwrap();
+        assert_eq!(
+            Outcome::from_code(answer.outcome),
+            Some(Outcome::Refused),
+            "{}",
+            answer.text()
+        );
+        assert!(
+            answer.text().contains(&format!("pid {declared}"))
+                && answer.text().contains(&std::process::id().to_string()),
+            "{}",
+            answer.text()
+        );
+    }
     // The value in force before the change (a `get` after it would race the end of the
     // run: in lockstep the 5,000 ticks after the change take a fraction of a second; the
     // realtime test below reads a changed value back).
@@ -180,6 +209,18 @@ fn a_live_change_equals_the_same_change_scheduled_and_refused_ones_change_nothin
     );
     let (a, b) = (report(Path::new(&live_out)), report(Path::new(&inproc_out)));
     assert_eq!(a["tracking"], b["tracking"]);
+    // The live change is recorded by its sender, the scheduled one as the schedule.
+    assert_eq!(a["operator"]["events"].as_array().map(Vec::len), Some(1));
+    assert_ne!(
+        a["operator"]["events"][0]["by"], "schedule",
+        "{}",
+        a["operator"]
+    );
+    assert_eq!(
+        b["operator"]["events"][0]["by"], "schedule",
+        "{}",
+        b["operator"]
+    );
 }
 
 /// A command from another Unix user (`nobody`) reaches nothing: the instance's services
