@@ -401,34 +401,50 @@ where
     })?;
     // iceoryx2 opens a service that admits more publishers than asked for: one made so
     // beforehand would let a second plant, controller or forger publish beside the one.
-    let admits = service.static_config().max_publishers();
-    if admits != 1 {
-        let mut makers = Vec::new();
-        let _ = service.nodes(|state| {
-            if let NodeState::Alive(v) = state {
-                if let Some(pid) = v.details().as_ref().map(|d| d.process_id().value() as u32) {
-                    if pid != std::process::id() {
-                        makers.push(pid.to_string());
-                    }
+    admits_one(
+        &service,
+        name,
+        "publishers",
+        service.static_config().max_publishers(),
+    )?;
+    Ok(service)
+}
+
+/// Refuses a service made beforehand so that it admits `admits` ports of the kind that
+/// must be alone (`what`: "publishers", "servers"), naming the process that made it.
+pub fn admits_one<F: iceoryx2::service::port_factory::PortFactory>(
+    service: &F,
+    name: &str,
+    what: &str,
+    admits: usize,
+) -> Result<(), IpcError> {
+    if admits == 1 {
+        return Ok(());
+    }
+    let mut makers = Vec::new();
+    let _ = service.nodes(|state| {
+        if let NodeState::Alive(v) = state {
+            if let Some(pid) = v.details().as_ref().map(|d| d.process_id().value() as u32) {
+                if pid != std::process::id() {
+                    makers.push(pid.to_string());
                 }
             }
-            CallbackProgression::Continue
-        });
-        return Err(IpcError::Unsafe {
-            path: format!("service {name:?}"),
-            why: format!(
-                "it admits {admits} publishers, not one (docs/wire.md §2): a process of this \
-                 user (pid {}) made it so beforehand, and a second publisher could join it; \
-                 stop that process, or use another --instance",
-                if makers.is_empty() {
-                    "unknown".into()
-                } else {
-                    makers.join(", ")
-                }
-            ),
-        });
-    }
-    Ok(service)
+        }
+        CallbackProgression::Continue
+    });
+    Err(IpcError::Unsafe {
+        path: format!("service {name:?}"),
+        why: format!(
+            "it admits {admits} {what}, not one (docs/wire.md §2): a process of this user \
+             (pid {}) made it so beforehand, and a second of them could join it; stop \
+             that process, or use another --instance",
+            if makers.is_empty() {
+                "unknown".into()
+            } else {
+                makers.join(", ")
+            }
+        ),
+    })
 }
 
 /// Opens (or creates) an event service.
@@ -493,6 +509,41 @@ where
     let mut ids = Vec::new();
     service.dynamic_config().list_publishers(|d| {
         ids.push(d.publisher_id.value());
+        CallbackProgression::Continue
+    });
+    ids
+}
+
+/// The pids of every live node named exactly `name` (afsmc's own processes refuse a
+/// second of a name, another process need not).
+pub fn live_node_pids(name: &str) -> Vec<u32> {
+    let Ok(cfg) = iceoryx_config() else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Alive(v) = state {
+            if let Some(d) = v.details() {
+                if d.name().as_str() == name {
+                    found.push(d.process_id().value() as u32);
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+/// The unique ids of the publishers on `service` whose node is process `pid`.
+pub fn publisher_ids_of_pid<S: Service, T>(service: &PubSubService<S, T, ()>, pid: u32) -> Vec<u128>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
+    let mut ids = Vec::new();
+    service.dynamic_config().list_publishers(|d| {
+        if d.node_id.pid::<S>().is_ok_and(|p| p.value() as u32 == pid) {
+            ids.push(d.publisher_id.value());
+        }
         CallbackProgression::Continue
     });
     ids

@@ -360,6 +360,14 @@ pub fn open_commands(
         .open_or_create()
         .map_err(|e| IpcError::service(&name, e))?;
     iox::guard_shared_memory()?;
+    // A service made beforehand for two servers would let a second one answer beside the
+    // controller (iceoryx2 opens it although one is asked for).
+    iox::admits_one(
+        &service,
+        &name,
+        "servers",
+        service.static_config().max_servers(),
+    )?;
     Ok(service)
 }
 
@@ -399,18 +407,123 @@ pub fn open_events(
         .open_or_create()
         .map_err(|e| IpcError::service(&name, e))?;
     iox::guard_shared_memory()?;
+    // One made beforehand for two publishers would let a forger publish events beside the
+    // controller's.
+    iox::admits_one(
+        &service,
+        &name,
+        "publishers",
+        service.static_config().max_publishers(),
+    )?;
     Ok(service)
 }
 
-/// The controller's end: the one server of the command service.
+/// The controller's end: the one server of the command service. A server already there
+/// (another process serving the instance's commands) is refused, naming its pid.
 pub fn server(
     service: &RequestResponseService<ipc::Service, OperatorRequest, (), OperatorResponse, ()>,
     instance: &str,
 ) -> Result<Server<ipc::Service, OperatorRequest, (), OperatorResponse, ()>, IpcError> {
-    service
-        .server_builder()
-        .create()
-        .map_err(|e| IpcError::port("server", &command_service(instance), e))
+    service.server_builder().create().map_err(|e| {
+        let holders = server_pids(service);
+        if holders.is_empty() {
+            IpcError::port("server", &command_service(instance), e)
+        } else {
+            IpcError::Taken {
+                what: format!("the one server of {:?}", command_service(instance)),
+                holders: join_pids(&holders),
+            }
+        }
+    })
+}
+
+/// The controller's end of the wake-up service: its one listener. A listener already
+/// there is refused, naming its pid.
+pub fn wake_listener(
+    wake: &iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    instance: &str,
+) -> Result<iceoryx2::port::listener::Listener<ipc::Service>, IpcError> {
+    let name = wake_service(instance);
+    iox::listener(wake, &name).map_err(|e| {
+        let holders = listener_pids(wake);
+        if holders.is_empty() {
+            e
+        } else {
+            IpcError::Taken {
+                what: format!("the one listener of {name:?}"),
+                holders: join_pids(&holders),
+            }
+        }
+    })
+}
+
+/// The process ids of the servers now on the command service.
+pub fn server_pids(service: &CommandService) -> Vec<u32> {
+    let mut pids = Vec::new();
+    service.dynamic_config().list_servers(|d| {
+        if let Ok(pid) = d.node_id.pid::<ipc::Service>() {
+            pids.push(pid.value() as u32);
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
+
+/// The process ids of the listeners now on an event service.
+pub fn listener_pids(
+    service: &iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+) -> Vec<u32> {
+    let mut pids = Vec::new();
+    service.dynamic_config().list_listeners(|d| {
+        if let Ok(pid) = d.node_id.pid::<ipc::Service>() {
+            pids.push(pid.value() as u32);
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
+
+fn join_pids(pids: &[u32]) -> String {
+    pids.iter()
+        .map(u32::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Every operator service of `instance` whose one place (the command server, the events'
+/// one publisher, the wake-up's one listener) is already held, with its holders: what a
+/// launcher checks before it starts a controller, which would otherwise find them taken.
+/// Opens (or creates) the services on `node`.
+pub fn held_places(
+    node: &Node<ipc::Service>,
+    instance: &str,
+) -> Result<Vec<(String, String)>, IpcError> {
+    let mut held = Vec::new();
+    let commands = open_commands(node, instance)?;
+    let servers = server_pids(&commands);
+    if !servers.is_empty() {
+        held.push((
+            format!("the one server of {:?}", command_service(instance)),
+            join_pids(&servers),
+        ));
+    }
+    let events = open_events(node, instance)?;
+    let publishers = iox::publisher_pids(&events);
+    if !publishers.is_empty() {
+        held.push((
+            format!("the one publisher of {:?}", events_service(instance)),
+            publishers.join(", "),
+        ));
+    }
+    let wake = open_wake(node, instance)?;
+    let listeners = listener_pids(&wake);
+    if !listeners.is_empty() {
+        held.push((
+            format!("the one listener of {:?}", wake_service(instance)),
+            join_pids(&listeners),
+        ));
+    }
+    Ok(held)
 }
 
 /// An operator's end.
@@ -437,6 +550,19 @@ pub enum OperatorError {
          {service:?}); `afsmc run --instance {instance}` starts one"
     )]
     NoController { instance: String, service: String },
+    /// What serves the command service is not the instance's controller: its answer
+    /// would not be the controller's, so it is not asked (or not believed).
+    #[error(
+        "refusing the answer of process {server} on {service:?}: it is not the controller of \
+         instance {instance:?} ({controller}); a process of this user has taken the command \
+         service's place, and the command was not carried out by the controller"
+    )]
+    NotTheController {
+        instance: String,
+        service: String,
+        server: String,
+        controller: String,
+    },
     /// The controller took the request but did not answer in time.
     #[error(
         "instance {instance:?} did not answer within {waited_s} s (its controller may be \
@@ -468,6 +594,7 @@ impl OperatorClient {
         if service.dynamic_config().number_of_servers() == 0 {
             return Err(no_controller(instance));
         }
+        served_by_the_controller(&service, instance)?;
         let client = client(&service, instance)?;
         let wake_service = open_wake(&node, instance)?;
         let wake = iox::notifier(&wake_service, &self::wake_service(instance))?;
@@ -519,6 +646,8 @@ impl OperatorClient {
                 .receive()
                 .map_err(|e| IpcError::transfer("receive", &name, e))?
             {
+                // Believed only while the one server is still the controller's.
+                served_by_the_controller(&self.service, &self.instance)?;
                 return Ok(*response);
             }
             if std::time::Instant::now() >= deadline {
@@ -532,6 +661,33 @@ impl OperatorClient {
             }
             std::thread::sleep(std::time::Duration::from_micros(100));
         }
+    }
+}
+
+/// Whether the one server of the command service is the instance's controller: the
+/// process of the one live node `controller-<instance>` (the controller's own node, which
+/// a second controller of the instance is refused). Its operator thread serves from a node
+/// of its own in the same process, so the pids are equal.
+fn served_by_the_controller(service: &CommandService, instance: &str) -> Result<(), OperatorError> {
+    let servers = server_pids(service);
+    let controllers = iox::live_node_pids(&format!("controller-{instance}"));
+    match (servers.as_slice(), controllers.as_slice()) {
+        ([s], [c]) if s == c => Ok(()),
+        ([], _) => Err(no_controller(instance)),
+        _ => Err(OperatorError::NotTheController {
+            instance: instance.into(),
+            service: command_service(instance),
+            server: join_pids(&servers),
+            controller: match controllers.as_slice() {
+                [] => format!("no node controller-{instance} runs"),
+                [c] => format!("its controller is process {c}"),
+                many => format!(
+                    "{} nodes named controller-{instance} run: processes {}",
+                    many.len(),
+                    join_pids(many)
+                ),
+            },
+        }),
     }
 }
 

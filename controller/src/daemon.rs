@@ -34,8 +34,8 @@ pub enum DaemonError {
     Build(#[from] BuildError),
     #[error(transparent)]
     Checkpoint(#[from] checkpoint::CheckpointError),
-    #[error("cannot start the thread that serves the operator's commands")]
-    Thread(#[source] std::io::Error),
+    #[error(transparent)]
+    Operator(#[from] operator::StartError),
 }
 
 const STATUS_INTERVAL_NS: u64 = 1_000_000_000;
@@ -100,8 +100,7 @@ pub fn run(
     // boundaries.
     let operator_stop = std::sync::Arc::new(AtomicBool::new(false));
     let (operator, operator_thread) =
-        operator::start(instance, config, std::sync::Arc::clone(&operator_stop))
-            .map_err(DaemonError::Thread)?;
+        operator::start(instance, config, std::sync::Arc::clone(&operator_stop))?;
     let mut live = LiveParams::of(config);
     let mut estopped = false;
 

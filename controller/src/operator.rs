@@ -148,14 +148,27 @@ struct InFlight {
     queued_answered: bool,
 }
 
+/// Why the command thread could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("cannot start the thread that serves the operator's commands")]
+    Thread(#[source] std::io::Error),
+    /// A service of the operator could not be opened, or its one place is another
+    /// process's (a squatted command server or events stream): the controller does not
+    /// start, since its commands and their record would not be its own.
+    #[error("the operator's commands cannot be served")]
+    Services(#[source] IpcError),
+}
+
 /// Starts the command thread for `instance`; the loop gets its side. The thread ends when
-/// `stop` is raised. A thread that cannot open the services logs why and ends: the loop
-/// runs on without commands.
+/// `stop` is raised. A thread that cannot open the services (one held by another process:
+/// the command server, the events' one publisher, the wake-up's one listener) returns why,
+/// and the controller does not start.
 pub fn start(
     instance: &str,
     config: &Config,
     stop: Arc<AtomicBool>,
-) -> std::io::Result<(LoopSide, std::thread::JoinHandle<()>)> {
+) -> Result<(LoopSide, std::thread::JoinHandle<()>), StartError> {
     let shared = Arc::new(Shared::new());
     let side = LoopSide {
         shared: Arc::clone(&shared),
@@ -164,20 +177,34 @@ pub fn start(
     // The thread stages the schedule and opens its services, then says so; the loop
     // starts only then, so a thread slow to start (a loaded machine, nice 10) cannot let
     // it run past a scheduled tick, nor end before the tick's event has a publisher.
-    let (staged_tx, staged_rx) = std::sync::mpsc::channel::<()>();
+    let (staged_tx, staged_rx) = std::sync::mpsc::channel::<Result<(), IpcError>>();
     let handle = std::thread::Builder::new()
         .name("operator".into())
         .spawn(move || {
-            if let Err(e) = serve(&instance, config, &shared, &stop, staged_tx) {
-                tracing::error!(
+            if let Err(e) = serve(&instance, config, &shared, &stop, &staged_tx) {
+                // Before staging, the caller is told (and refuses to start); after, only
+                // the log can say it.
+                let said = format!(
                     "the operator's commands are not served: {:#}",
                     anyhow_like(&e)
                 );
+                if staged_tx.send(Err(e)).is_err() {
+                    tracing::error!("{said}");
+                }
             }
-        })?;
-    // An error means the thread ended before staging; it has logged why.
-    let _ = staged_rx.recv();
-    Ok((side, handle))
+        })
+        .map_err(StartError::Thread)?;
+    match staged_rx.recv() {
+        Ok(Ok(())) => Ok((side, handle)),
+        Ok(Err(e)) => {
+            let _ = handle.join();
+            Err(StartError::Services(e))
+        }
+        // The thread ended without a word (it panicked): no commands, said as such.
+        Err(_) => Err(StartError::Thread(std::io::Error::other(
+            "the operator's thread ended before it was ready",
+        ))),
+    }
 }
 
 fn anyhow_like(e: &IpcError) -> String {
@@ -217,7 +244,7 @@ fn serve(
     config: Config,
     shared: &Shared,
     stop: &AtomicBool,
-    staged: std::sync::mpsc::Sender<()>,
+    staged: &std::sync::mpsc::Sender<Result<(), IpcError>>,
 ) -> Result<(), IpcError> {
     // The configuration in force (every change the loop has taken, once its event is out).
     let mut in_force = config.clone();
@@ -260,11 +287,10 @@ fn serve(
     let server = operator::server(&commands, instance)?;
     let event_publisher = iox::publisher(&events, &operator::events_service(instance))?;
     let wake = operator::open_wake(&node, instance)?;
-    let wake_listener = iox::listener(&wake, &operator::wake_service(instance))?;
+    let wake_listener = operator::wake_listener(&wake, instance)?;
     let events_name = operator::events_service(instance);
     // The loop may start: what is scheduled is staged and the events have their publisher.
-    let _ = staged.send(());
-    drop(staged);
+    let _ = staged.send(Ok(()));
     // Then off the loop's CPU and below its priority: the loop is what must keep time.
     // (Not before: at nice 10 on a loaded machine, opening the services took long enough
     // to hold the loop's start back.)

@@ -912,6 +912,17 @@ pub fn run_two_process(
     let controller_service = &observer.services.controller_telemetry;
     let operator_rx = &observer.operator_events;
     let operator_events_name = operator::events_service(instance);
+    // Every service of the instance is held, or the run does not start: the plant's and
+    // the controller's are refused to a second holder by the children themselves; the
+    // operator's (the command server, the events' one publisher, the wake-up's one
+    // listener) must be free for the controller, or its commands and their record would be
+    // another process's.
+    if let Some((what, holders)) = operator::held_places(observer.services.node(), instance)?
+        .into_iter()
+        .next()
+    {
+        return Err(IpcError::Taken { what, holders }.into());
+    }
 
     let start_child = |name: &'static str| -> Result<Supervised, LaunchError> {
         let (program, log) = match (name, &plant_program) {
@@ -993,6 +1004,8 @@ pub fn run_two_process(
     // launcher); true if a stream had more.
     let mut plant_pin = PeerPin::default();
     let mut controller_pin = PeerPin::default();
+    let controller_pid = std::cell::Cell::new(controller.pid);
+    let mut operator_publishers: Vec<u128> = Vec::new();
     let plant_names = ServiceNames::new(instance);
     let mut drain = |c: &mut Collected| -> bool {
         let mut foreign = 0;
@@ -1012,7 +1025,6 @@ pub fn run_two_process(
             &mut foreign,
             |s| c.add_controller(s),
         );
-        c.foreign_rows += foreign;
         let more = more_plant || more_controller;
         while let Ok(Some(s)) = controller_status_rx.receive() {
             c.board.controller.insert(s.pid, *s);
@@ -1020,9 +1032,25 @@ pub fn run_two_process(
         while let Ok(Some(s)) = plant_status_rx.receive() {
             c.board.plant.insert(s.pid, *s);
         }
-        while let Ok(Some(e)) = iox::receive(operator_rx, &operator_events_name) {
-            c.add_operator(&e);
+        // Operator events only from the controller's own publisher: one whose node is the
+        // controller child's process (learnt while it is on the service); any other
+        // publisher's events are counted and never recorded.
+        let controller_pid = controller_pid.get();
+        iox::publisher_ids_of_pid(&observer.operator_events_service, controller_pid)
+            .into_iter()
+            .for_each(|id| {
+                if !operator_publishers.contains(&id) {
+                    operator_publishers.push(id);
+                }
+            });
+        while let Ok(Some((e, from))) = iox::receive_from(operator_rx, &operator_events_name) {
+            if operator_publishers.contains(&from) {
+                c.add_operator(&e);
+            } else {
+                foreign += 1;
+            }
         }
+        c.foreign_rows += foreign;
         more
     };
     // The platform baseline: a timer probe on the loop's CPU with its policy, and the
@@ -1174,7 +1202,12 @@ pub fn run_two_process(
                 sv.max_restarts
             );
             match start_child(name) {
-                Ok(new) => *child = new,
+                Ok(new) => {
+                    *child = new;
+                    if which == 1 {
+                        controller_pid.set(child.pid);
+                    }
+                }
                 Err(e) => {
                     // The run has run: it ends as the child's death, with why it stays dead.
                     let why = format!("the {name} could not be restarted: {e:#}");
