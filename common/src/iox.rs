@@ -549,6 +549,58 @@ where
     ids
 }
 
+/// Every live node of this user's iceoryx2: its name and pid.
+pub fn live_nodes() -> Vec<(String, u32)> {
+    let Ok(cfg) = iceoryx_config() else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        if let NodeState::Alive(v) = state {
+            if let Some(d) = v.details() {
+                found.push((d.name().as_str().to_string(), d.process_id().value() as u32));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+/// Each service of `instance` (`afsmc/<instance>/…`), by name, with the live nodes on it
+/// (name and pid): who holds what.
+pub fn instance_services(instance: &str) -> Vec<(String, Vec<(String, u32)>)> {
+    let Ok(cfg) = iceoryx_config() else {
+        return Vec::new();
+    };
+    let prefix = format!("afsmc/{instance}/");
+    let mut found = Vec::new();
+    let _ = ipc::Service::list(&cfg, |details| {
+        let name = details.static_details.name().as_str();
+        if name.starts_with(&prefix) {
+            let mut nodes: Vec<(String, u32)> = details
+                .dynamic_details
+                .as_ref()
+                .map(|d| {
+                    d.nodes
+                        .iter()
+                        .filter_map(|n| match n {
+                            NodeState::Alive(v) => v.details().as_ref().map(|d| {
+                                (d.name().as_str().to_string(), d.process_id().value() as u32)
+                            }),
+                            _ => None,
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            nodes.sort();
+            found.push((name.to_string(), nodes));
+        }
+        CallbackProgression::Continue
+    });
+    found.sort();
+    found
+}
+
 /// The pid of a live node named exactly `name`, if one runs (a dead one is cleaned).
 pub fn live_node_pid(name: &str) -> Option<u32> {
     let cfg = iceoryx_config().ok()?;

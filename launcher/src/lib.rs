@@ -25,6 +25,7 @@
 
 pub mod compare;
 pub mod inprocess;
+pub mod instances;
 pub mod ipc_probe;
 pub mod launcher;
 pub mod metrics;

@@ -46,6 +46,9 @@ enum Command {
     Compare(CompareArgs),
     /// Show a running instance live in the terminal (read-only: it publishes nothing).
     Watch(WatchArgs),
+    /// List this user's running instances: name, pids, profile, mode, tick, started, and
+    /// the processes on each of their services.
+    Ls,
     /// Change keys of a running instance at one tick, keeping its adaptation (`afsmc
     /// params` lists the keys that can change live).
     Set(SetArgs),
@@ -65,9 +68,10 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct OperatorArgs {
-    /// The running instance (the `--instance` of its `afsmc run`).
+    /// The running instance (the `--instance` of its `afsmc run`); left out, the one
+    /// running instance (`afsmc ls` lists them).
     #[arg(long, value_name = "NAME")]
-    instance: String,
+    instance: Option<String>,
     /// How long to wait for the controller's answer (s).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     timeout_s: f64,
@@ -109,9 +113,10 @@ struct CompareArgs {
 
 #[derive(clap::Args, Debug)]
 struct WatchArgs {
-    /// The instance to attach to (the `--instance` of its `afsmc run`).
+    /// The instance to attach to (the `--instance` of its `afsmc run`); left out, the one
+    /// running instance (`afsmc ls` lists them).
     #[arg(long, value_name = "NAME")]
-    instance: String,
+    instance: Option<String>,
     /// Seconds of history in the charts.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     window: f64,
@@ -355,6 +360,7 @@ fn main() -> ExitCode {
         Command::Tune(args) => tune_command(args),
         Command::Compare(args) => compare_command(args),
         Command::Watch(args) => watch_command(args),
+        Command::Ls => ls_command(),
         Command::Set(args) => {
             let text = args.pairs.join("\n");
             operator_command(
@@ -406,7 +412,7 @@ fn operator_command(
     at_tick: Option<u64>,
 ) -> anyhow::Result<ExitCode> {
     use afsmc_common::operator::Outcome;
-    check_instance_name(&target.instance).map_err(usage)?;
+    let instance = instance_or_the_one(target.instance.as_deref())?;
     if !(target.timeout_s.is_finite() && target.timeout_s > 0.0 && target.timeout_s <= 86_400.0) {
         return Err(usage(
             "--timeout-s: a number of seconds > 0 and at most 86400",
@@ -417,13 +423,13 @@ fn operator_command(
         afsmc_config::live::parse_pairs(text.lines()).map_err(usage)?;
     }
     let answer = afsmc_launcher::operate::send(
-        &target.instance,
+        &instance,
         command,
         text,
         at_tick,
         std::time::Duration::from_secs_f64(target.timeout_s),
     )?;
-    let said = answer.describe(command, &target.instance, None);
+    let said = answer.describe(command, &instance, None);
     // A reader that left (`| head`) is no failure of the command, which is done.
     use std::io::Write as _;
     if answer.outcome == Outcome::Refused {
@@ -431,6 +437,46 @@ fn operator_command(
         return Ok(ExitCode::from(2));
     }
     let _ = writeln!(std::io::stdout(), "{said}");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--instance NAME` as given, else the one instance of this user with a running
+/// controller: several are refused with their list (exit 2), none with how to start one
+/// (exit 1).
+fn instance_or_the_one(given: Option<&str>) -> anyhow::Result<String> {
+    use afsmc_launcher::instances::{self, NoSingleInstance};
+    match given {
+        Some(name) => {
+            check_instance_name(name).map_err(usage)?;
+            Ok(name.to_string())
+        }
+        None => instances::the_one().map_err(|e| match e {
+            NoSingleInstance::Several(_) => usage(e),
+            NoSingleInstance::None => anyhow::Error::from(e),
+        }),
+    }
+}
+
+/// `afsmc ls`: every running instance of this user, a few lines each.
+fn ls_command() -> anyhow::Result<ExitCode> {
+    use std::io::Write as _;
+    let running = afsmc_launcher::instances::running();
+    let mut out = std::io::stdout().lock();
+    if running.is_empty() {
+        let _ = writeln!(
+            out,
+            "no instance is running as this user (`afsmc run` starts one)"
+        );
+    }
+    for instance in running {
+        let _ = write!(
+            out,
+            "{}",
+            instance
+                .describe(std::time::Duration::from_secs(1))
+                .render()
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -1266,7 +1312,7 @@ fn compare_command(args: CompareArgs) -> anyhow::Result<ExitCode> {
 /// `afsmc watch`: exit 1 when the instance is not there (said on stderr).
 fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
     use afsmc_launcher::watch::{self, WatchOptions};
-    check_instance_name(&args.instance).map_err(usage)?;
+    let instance = instance_or_the_one(args.instance.as_deref())?;
     if !(args.window > 0.0) || !(args.refresh > 0.0) {
         return Err(usage("--window and --refresh must be positive"));
     }
@@ -1276,7 +1322,7 @@ fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
             .context("cannot install the signal handler")?;
     }
     let options = WatchOptions {
-        instance: args.instance.clone(),
+        instance: instance.clone(),
         window_s: args.window,
         refresh_hz: args.refresh,
         exit_when_ended: args.exit_when_ended,
@@ -1284,7 +1330,7 @@ fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
     let state = watch::watch(&options, &stop)?;
     println!(
         "afsmc watch: instance {}: {} plant rows and {} controller rows seen, {} deadline misses, {} safe-state entries{}",
-        args.instance,
+        instance,
         state.plant_rows,
         state.controller_rows,
         state.deadline_misses(),
