@@ -563,6 +563,8 @@ pub enum Ending {
     Stall(String),
     /// `afsmc stop` (from process `by_pid`) took effect at tick `tick`.
     OperatorStop { by_pid: u32, tick: u64 },
+    /// The run never started: refused before tick 0, for this reason.
+    Refused(String),
 }
 
 impl Ending {
@@ -575,6 +577,7 @@ impl Ending {
             Ending::ChildDeath(_) => "child-death",
             Ending::Stall(_) => "stall",
             Ending::OperatorStop { .. } => "operator-stop",
+            Ending::Refused(_) => "refused",
         }
     }
 
@@ -593,6 +596,7 @@ impl Ending {
                 afsmc_common::time::tick_time_s(*k, period_ns)
             ),
             Ending::ChildDeath(why) | Ending::Stall(why) => why.clone(),
+            Ending::Refused(why) => format!("refused before tick 0: {why}"),
             Ending::OperatorStop { by_pid, tick } => {
                 format!("stopped by `afsmc stop` (pid {by_pid}) at tick {tick}")
             }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use afsmc_common::bounded;
 use afsmc_common::wire::check_instance_name;
 use afsmc_config::{Config, ConfigFile, ControllerKind, Mode, PlantKind, Scenario};
 use afsmc_launcher::inprocess::run_inprocess_streaming;
@@ -45,6 +46,9 @@ enum Command {
     Compare(CompareArgs),
     /// Show a running instance live in the terminal (read-only: it publishes nothing).
     Watch(WatchArgs),
+    /// List this user's running instances: name, pids, profile, mode, tick, started, and
+    /// the processes on each of their services.
+    Ls,
     /// Change keys of a running instance at one tick, keeping its adaptation (`afsmc
     /// params` lists the keys that can change live).
     Set(SetArgs),
@@ -64,9 +68,10 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct OperatorArgs {
-    /// The running instance (the `--instance` of its `afsmc run`).
+    /// The running instance (the `--instance` of its `afsmc run`); left out, the one
+    /// running instance (`afsmc ls` lists them).
     #[arg(long, value_name = "NAME")]
-    instance: String,
+    instance: Option<String>,
     /// How long to wait for the controller's answer (s).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     timeout_s: f64,
@@ -108,9 +113,10 @@ struct CompareArgs {
 
 #[derive(clap::Args, Debug)]
 struct WatchArgs {
-    /// The instance to attach to (the `--instance` of its `afsmc run`).
+    /// The instance to attach to (the `--instance` of its `afsmc run`); left out, the one
+    /// running instance (`afsmc ls` lists them).
     #[arg(long, value_name = "NAME")]
-    instance: String,
+    instance: Option<String>,
     /// Seconds of history in the charts.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     window: f64,
@@ -363,6 +369,7 @@ fn main() -> ExitCode {
         Command::Tune(args) => tune_command(args),
         Command::Compare(args) => compare_command(args),
         Command::Watch(args) => watch_command(args),
+        Command::Ls => ls_command(),
         Command::Set(args) => {
             let text = args.pairs.join("\n");
             operator_command(
@@ -414,7 +421,7 @@ fn operator_command(
     at_tick: Option<u64>,
 ) -> anyhow::Result<ExitCode> {
     use afsmc_common::operator::Outcome;
-    check_instance_name(&target.instance).map_err(usage)?;
+    let instance = instance_or_the_one(target.instance.as_deref())?;
     if !(target.timeout_s.is_finite() && target.timeout_s > 0.0 && target.timeout_s <= 86_400.0) {
         return Err(usage(
             "--timeout-s: a number of seconds > 0 and at most 86400",
@@ -425,13 +432,13 @@ fn operator_command(
         afsmc_config::live::parse_pairs(text.lines()).map_err(usage)?;
     }
     let answer = afsmc_launcher::operate::send(
-        &target.instance,
+        &instance,
         command,
         text,
         at_tick,
         std::time::Duration::from_secs_f64(target.timeout_s),
     )?;
-    let said = answer.describe(command, &target.instance, None);
+    let said = answer.describe(command, &instance, None);
     // A reader that left (`| head`) is no failure of the command, which is done.
     use std::io::Write as _;
     if answer.outcome == Outcome::Refused {
@@ -439,6 +446,46 @@ fn operator_command(
         return Ok(ExitCode::from(2));
     }
     let _ = writeln!(std::io::stdout(), "{said}");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `--instance NAME` as given, else the one instance of this user with a running
+/// controller: several are refused with their list (exit 2), none with how to start one
+/// (exit 1).
+fn instance_or_the_one(given: Option<&str>) -> anyhow::Result<String> {
+    use afsmc_launcher::instances::{self, NoSingleInstance};
+    match given {
+        Some(name) => {
+            check_instance_name(name).map_err(usage)?;
+            Ok(name.to_string())
+        }
+        None => instances::the_one().map_err(|e| match e {
+            NoSingleInstance::Several(_) => usage(e),
+            NoSingleInstance::None => anyhow::Error::from(e),
+        }),
+    }
+}
+
+/// `afsmc ls`: every running instance of this user, a few lines each.
+fn ls_command() -> anyhow::Result<ExitCode> {
+    use std::io::Write as _;
+    let running = afsmc_launcher::instances::running();
+    let mut out = std::io::stdout().lock();
+    if running.is_empty() {
+        let _ = writeln!(
+            out,
+            "no instance is running as this user (`afsmc run` starts one)"
+        );
+    }
+    for instance in running {
+        let _ = write!(
+            out,
+            "{}",
+            instance
+                .describe(std::time::Duration::from_secs(1))
+                .render()
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -717,7 +764,7 @@ fn resume_theta(
     let target = PathBuf::from(&config.controller.checkpoint_file);
     let Some(from) = from else {
         let resumes = config.controller.resume_from_checkpoint
-            && std::fs::read_to_string(&target)
+            && bounded::read_text(&target, "θ checkpoint", bounded::CHECKPOINT_MAX_BYTES)
                 .ok()
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
                 .is_some_and(|v| v["instance"] == instance);
@@ -734,12 +781,8 @@ fn resume_theta(
              set it to true (or leave it out) to resume",
         ));
     }
-    let text = std::fs::read_to_string(from).map_err(|e| {
-        usage(format!(
-            "--resume-theta {}: cannot read it: {e}",
-            from.display()
-        ))
-    })?;
+    let text = bounded::read_text(from, "θ checkpoint", bounded::CHECKPOINT_MAX_BYTES)
+        .map_err(|e| usage(format!("--resume-theta: {e}")))?;
     let mut checkpoint: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
         usage(format!(
             "--resume-theta {}: not a θ checkpoint (a theta.checkpoint of a lockstep or \
@@ -830,7 +873,7 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                 None,
             )
         } else {
-            let o = launcher::run_two_process(
+            let launched = launcher::run_two_process(
                 &config,
                 &out.join("config.toml"),
                 &out,
@@ -842,7 +885,13 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
                     ..launcher::LaunchOptions::default()
                 },
                 &stop,
-            )?;
+            );
+            // Every error out of the launcher comes before tick 0 (a child that cannot be
+            // restarted during the run ends it as a child's death): the run never started.
+            let o = match launched {
+                Ok(o) => o,
+                Err(e) => return refused_run(&config, &out, start_unix_ns, &e),
+            };
             (
                 o.sink,
                 o.timing,
@@ -935,6 +984,40 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A run refused before tick 0 (its instance taken, its root folder another user's, a
+/// service of it held by another process, a daemon missing): report.json says so
+/// (`"ended_by": "refused"`, why, no tick), the empty telemetry.csv and recording.mcap
+/// opened for it are removed, and nothing is printed as if it had run. Exit 1.
+fn refused_run(
+    config: &Config,
+    out: &Path,
+    start_unix_ns: u64,
+    why: &launcher::LaunchError,
+) -> anyhow::Result<ExitCode> {
+    let why = format!("{why:#}");
+    let mut report = Report::from_tracking(
+        config,
+        afsmc_launcher::TrackingMetrics::default(),
+        Timing::default(),
+        afsmc_launcher::record::Faults::default(),
+        true,
+    )
+    .ended(&Ending::Refused(why.clone()));
+    report.start_unix_ns = start_unix_ns;
+    for empty in ["telemetry.csv", "recording.mcap"] {
+        let _ = std::fs::remove_file(out.join(empty));
+    }
+    let written = match report.write(&out.join("report.json")) {
+        Ok(()) => format!("{} says so", out.join("report.json").display()),
+        Err(e) => format!(
+            "and {} could not be written: {e}",
+            out.join("report.json").display()
+        ),
+    };
+    eprintln!("afsmc: the run was refused before tick 0: {why}; nothing ran ({written})");
+    Ok(ExitCode::from(1))
 }
 
 /// The soak's command line as soak.md states it: every option that changes what was
@@ -1258,7 +1341,7 @@ fn compare_command(args: CompareArgs) -> anyhow::Result<ExitCode> {
 /// `afsmc watch`: exit 1 when the instance is not there (said on stderr).
 fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
     use afsmc_launcher::watch::{self, WatchOptions};
-    check_instance_name(&args.instance).map_err(usage)?;
+    let instance = instance_or_the_one(args.instance.as_deref())?;
     if !(args.window > 0.0) || !(args.refresh > 0.0) {
         return Err(usage("--window and --refresh must be positive"));
     }
@@ -1268,7 +1351,7 @@ fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
             .context("cannot install the signal handler")?;
     }
     let options = WatchOptions {
-        instance: args.instance.clone(),
+        instance: instance.clone(),
         window_s: args.window,
         refresh_hz: args.refresh,
         exit_when_ended: args.exit_when_ended,
@@ -1276,7 +1359,7 @@ fn watch_command(args: WatchArgs) -> anyhow::Result<ExitCode> {
     let state = watch::watch(&options, &stop)?;
     println!(
         "afsmc watch: instance {}: {} plant rows and {} controller rows seen, {} deadline misses, {} safe-state entries{}",
-        args.instance,
+        instance,
         state.plant_rows,
         state.controller_rows,
         state.deadline_misses(),
