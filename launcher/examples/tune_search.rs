@@ -14,7 +14,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use afsmc_config::{Config, Mode, Scenario};
-use afsmc_launcher::tune::{self, Evaluator, Parameter, TuneOptions, DIVERGENCE_PENALTY};
+use afsmc_launcher::tune::{self, Evaluator, Parameter, TuneOptions};
 
 /// Counts of evaluations by how far their J lies above the best before them.
 #[derive(Default)]
@@ -72,13 +72,10 @@ fn main() -> anyhow::Result<()> {
     let mut progress = |p: &tune::Progress| {
         for score in &p.current.scores {
             runs += 1;
-            // A diverged run costs 1e8·(2 − completed fraction) (the tuner's cost).
-            let completed = if score.diverged.is_some() {
+            if score.diverged.is_some() {
                 cut_short += 1;
-                (2.0 - score.cost / DIVERGENCE_PENALTY).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
+            }
+            let completed = score.completed;
             ticks += (completed * periods as f64).round() + 1.0;
         }
         if p.evaluation > 1 {

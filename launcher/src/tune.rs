@@ -15,7 +15,7 @@
 //! Per scenario s:
 //!
 //! ```text
-//! c_s = ITSE_s(10 s) / I0  +  (TV_s / V0)²  +  10·log10(1 + P_s / P0)  +  n_s  +  D_s
+//! c_s = ITSE_s(10 s) / I0  +  (TV_s / V0)²  +  10·log10(1 + P_s / P0)  +  n_s  +  Σ_c price_c
 //! ```
 //!
 //! - ITSE_s(10 s): the ∫₀¹⁰ t·e² dt on the true state. I0 = 4.6e-6 rad²·s², the
@@ -29,11 +29,18 @@
 //!   the sensor, which the total variation already prices) nor with a step disturbance
 //!   (which asks for a step in u).
 //! - n_s: the number of ticks after 0.5 s at which u was saturated.
-//! - D_s = 1e8·(2 − the fraction of the run completed) if the run diverged: the
-//!   pendulum fell, u or a metric was not finite, a state sample was rejected, the
-//!   envelope ended the run, or (over the wire) the run failed. (A run
-//!   that stays within the fallen-pendulum limit has ITSE/I0 below 1.5e7.) The other
-//!   terms are then dropped.
+//! - price_c: the price of each [`Constraint`] the run breaks, 0 for each it meets:
+//!   w_c·B·(1 + e/(1 + e)) for its excess e > 0 (how far it is off), with B the
+//!   [`violation_unit`], above the cost of any candidate that meets every constraint,
+//!   and w_c = 1, or 2·8·(the number of constraints) + 1 = 81 for a run that diverged (the pendulum fell, u or a metric was
+//!   not finite, a state sample was rejected, the envelope ended the run, or, over the
+//!   wire, the run failed): more than all the other prices of 8 scenarios together. The
+//!   performance terms of a run that diverged are dropped, and those of a run that
+//!   breaks another constraint are capped at B/8, the most that a run meeting them all
+//!   can cost. So a candidate that breaks a
+//!   constraint costs more than any that meets them all, and one that diverged more
+//!   than one that stays up; a candidate that meets them all costs what it did before
+//!   the constraints were priced, bit for bit.
 //!
 //! J = Σ_s c_s. The optimiser, argmin's Nelder–Mead, minimises ln J over log10 of each
 //! parameter (clamped to [`Parameter::bounds`]). It explores first: up to four runs from
@@ -55,10 +62,13 @@
 //!
 //! # Stopping and checking
 //! [`TuneOptions::stop`] ends the search after the evaluation under way; the result holds
-//! the best so far and says it was interrupted. [`constraint_failures`] checks a result
-//! against the constraints the cost prices, and [`profile_toml`] writes every failure,
-//! and an interruption, into the profile's header; the file it writes always loads (a
-//! table whose keys have no defaults, such as `[plant.model]`, is written whole).
+//! the best so far and says it was interrupted. The search keeps the best candidate that
+//! meets every [`Constraint`] beside the best overall, and its result is the best that
+//! meets them ([`TuneResult::accepted`]); only when none did is it the best overall,
+//! refused. [`constraint_failures`] lists what a candidate breaks, [`refusal`] what held
+//! every candidate back, and [`profile_toml`] writes both, and an interruption, into the
+//! profile's header; the file it writes always loads (a table whose keys have no
+//! defaults, such as `[plant.model]`, is written whole).
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -90,8 +100,6 @@ pub const TOTAL_VARIATION_SCALE: f64 = 60.0;
 pub const SATURATION_FREE_S: f64 = 0.5;
 /// P0 of the cost: the power share above 50 Hz at which its term is 10·log10(2).
 pub const POWER_SHARE_SCALE: f64 = 1e-7;
-/// D of a diverged run, per unit of (2 − completed fraction).
-pub const DIVERGENCE_PENALTY: f64 = 1e8;
 /// The first simplex's step unless told otherwise, in decades of every parameter.
 pub const DEFAULT_STEP_DECADES: f64 = 2.0;
 /// The safety envelope ends a run whose u has been at the actuator limit (SATURATED) on
@@ -122,13 +130,16 @@ pub enum Parameter {
     /// The width of the first Gaussian of φ's basis (ZO in the paper's); the others keep
     /// their ratio to it.
     SwitchingWidth,
+    /// `controller.afsmc.theta-init`, every θ's initial value: where ĝ = θgᵀξ (+ offset)
+    /// starts (and f̂, ĥ with it).
+    ThetaInit,
 }
 
 impl Parameter {
     /// k1, r1, r2, r3: what `afsmc tune` searches unless told otherwise.
     pub const GAINS: [Parameter; 4] = [Parameter::K1, Parameter::R1, Parameter::R2, Parameter::R3];
     /// Every parameter, in the order of `--params`.
-    pub const ALL: [Parameter; 7] = [
+    pub const ALL: [Parameter; 8] = [
         Parameter::K1,
         Parameter::R1,
         Parameter::R2,
@@ -136,6 +147,7 @@ impl Parameter {
         Parameter::GMin,
         Parameter::StateWidth,
         Parameter::SwitchingWidth,
+        Parameter::ThetaInit,
     ];
 
     /// The name `--params` takes.
@@ -148,6 +160,7 @@ impl Parameter {
             Parameter::GMin => "g-min",
             Parameter::StateWidth => "state-width",
             Parameter::SwitchingWidth => "switching-width",
+            Parameter::ThetaInit => "theta-init",
         }
     }
 
@@ -158,6 +171,7 @@ impl Parameter {
             Parameter::R1 | Parameter::R2 | Parameter::R3 => (1e-3, 1e7),
             Parameter::GMin => (1e-3, 1.0),
             Parameter::StateWidth | Parameter::SwitchingWidth => (1e-3, 10.0),
+            Parameter::ThetaInit => (1e-3, 10.0),
         }
     }
 
@@ -172,6 +186,7 @@ impl Parameter {
             Parameter::GMin => c.afsmc.g_min,
             Parameter::StateWidth => first_width(&config.fuzzy.state_basis),
             Parameter::SwitchingWidth => first_width(&config.fuzzy.switching_basis),
+            Parameter::ThetaInit => c.afsmc.theta_init,
         }
     }
 
@@ -186,6 +201,7 @@ impl Parameter {
             Parameter::GMin => c.afsmc.g_min = value,
             Parameter::StateWidth => scale_widths(&mut config.fuzzy.state_basis, value),
             Parameter::SwitchingWidth => scale_widths(&mut config.fuzzy.switching_basis, value),
+            Parameter::ThetaInit => c.afsmc.theta_init = value,
         }
     }
 }
@@ -261,7 +277,7 @@ pub enum TuneError {
     #[error("no scenario to tune over: name at least one of nominal, sine, step, heavy, noisy")]
     NoScenarios,
     /// `--params` named none.
-    #[error("no parameter to tune: name at least one of k1, r1, r2, r3, g-min, state-width, switching-width")]
+    #[error("no parameter to tune: name at least one of k1, r1, r2, r3, g-min, state-width, switching-width, theta-init")]
     NoParameters,
     /// The budget cannot even evaluate the first simplex.
     #[error("--budget {budget} is too small: the first simplex of {parameters} parameters needs {needed} evaluations")]
@@ -314,7 +330,12 @@ pub struct ScenarioScore {
     pub saturated_ticks_after_0_5s: u64,
     /// The raw ĝ's minimum over the run.
     pub min_g_hat: f64,
+    /// How far and how long the raw ĝ was below g-min: ∫ max(0, 1 − ĝ/g-min) dt over the
+    /// answered ticks, in s (0 when ĝ ≥ g-min throughout).
+    pub g_hat_shortfall_s: f64,
     pub projection_ticks: u64,
+    /// The fraction of the configured run that was completed (1 for a whole run).
+    pub completed: f64,
     /// Why the run counts as diverged, if it does.
     pub diverged: Option<String>,
     /// c_s of the cost (module doc).
@@ -419,7 +440,14 @@ pub struct TuneResult {
     pub scenarios: Vec<Scenario>,
     /// The base configuration's values (with projection and saturation on).
     pub before: Evaluation,
+    /// The result: the candidate of lowest J among those that meet every [`Constraint`],
+    /// or, if none did, the lowest J of all ([`TuneResult::accepted`] is then false).
     pub best: Evaluation,
+    /// `best` meets every constraint.
+    pub accepted: bool,
+    /// The lowest J of all the evaluations (the same as `best` whenever a candidate that
+    /// meets every constraint was found: each one broken costs more than any met).
+    pub best_overall: Evaluation,
     /// Every evaluation, in order.
     pub evaluations: Vec<Evaluation>,
     /// Nelder–Mead runs (exploring and refining).
@@ -531,24 +559,19 @@ fn score_rows(
         None
     };
     let power_share = metrics.u_power_share_above_50hz.unwrap_or(f64::NAN);
-    let cost = match &diverged {
-        None => {
-            let chattering = if !smooth(config) || !power_share.is_finite() {
-                0.0
-            } else {
-                10.0 * (1.0 + power_share / POWER_SHARE_SCALE).log10()
-            };
-            itse_10s / ITSE_SCALE
-                + (total_variation / TOTAL_VARIATION_SCALE).powi(2)
-                + chattering
-                + saturated_ticks_after_0_5s as f64
-        }
-        Some(_) => {
-            let completed = rows.len().saturating_sub(1) as f64 / ticks.max(1) as f64;
-            DIVERGENCE_PENALTY * (2.0 - completed.min(1.0))
-        }
+    let g_min = config.controller.afsmc.g_min;
+    let period_s = config.period_s();
+    let g_hat_shortfall_s = rows
+        .iter()
+        .filter_map(|r| r.controller)
+        .map(|c| (1.0 - c.g_hat / g_min).max(0.0) * period_s)
+        .sum();
+    let completed = if diverged.is_some() {
+        (rows.len().saturating_sub(1) as f64 / ticks.max(1) as f64).min(1.0)
+    } else {
+        1.0
     };
-    ScenarioScore {
+    let mut score = ScenarioScore {
         scenario: config.run.scenario,
         itse_10s,
         itse_20s: metrics.itse_20s,
@@ -556,10 +579,46 @@ fn score_rows(
         u_power_share_above_50hz: power_share,
         saturated_ticks_after_0_5s,
         min_g_hat: metrics.min_g_hat.unwrap_or(f64::NAN),
+        g_hat_shortfall_s,
         projection_ticks: f.projection_active_ticks,
+        completed,
         diverged,
-        cost,
-    }
+        cost: 0.0,
+    };
+    score.cost = scenario_cost(config, &score);
+    score
+}
+
+/// c_s of the cost (module doc): the performance terms of a run that did not diverge,
+/// plus the price of every [`Constraint`] it breaks.
+pub fn scenario_cost(config: &Config, score: &ScenarioScore) -> f64 {
+    let performance = if score.diverged.is_some() {
+        0.0
+    } else {
+        let chattering = if !smooth(config) || !score.u_power_share_above_50hz.is_finite() {
+            0.0
+        } else {
+            10.0 * (1.0 + score.u_power_share_above_50hz / POWER_SHARE_SCALE).log10()
+        };
+        score.itse_10s / ITSE_SCALE
+            + (score.u_total_variation_per_s / TOTAL_VARIATION_SCALE).powi(2)
+            + chattering
+            + score.saturated_ticks_after_0_5s as f64
+    };
+    let prices: Vec<f64> = Constraint::ALL
+        .iter()
+        .map(|c| c.price(config, c.excess(config, score)))
+        .collect();
+    // A run that breaks a constraint: its performance terms at most what those of a run
+    // that meets them all can be (they rarely come near), so that its prices order it.
+    let performance = if prices.iter().any(|p| *p > 0.0) {
+        performance.min(accepted_scenario_bound(config))
+    } else {
+        performance
+    };
+    prices
+        .into_iter()
+        .fold(performance, |sum, price| sum + price)
 }
 
 /// ∫ t·e² dt over every row, by the trapezoid rule (the ITSE, for a short run).
@@ -645,7 +704,8 @@ pub fn evaluate_batch(
     }
     let mut scores = slots.into_iter().enumerate().map(|(j, slot)| {
         let score = slot.into_inner().ok().flatten();
-        score.unwrap_or_else(|| failed(job(j).0, "the run panicked".into()))
+        let (scenario, config) = job(j);
+        score.unwrap_or_else(|| failed(config, scenario, "the run panicked".into()))
     });
     (0..configs.len())
         .map(|_| scores.by_ref().take(scenarios.len()).collect())
@@ -657,7 +717,7 @@ fn evaluate_caught(runner: &Runner, config: &Config, scenario: Scenario) -> Scen
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         evaluate_one(runner, config, scenario)
     }))
-    .unwrap_or_else(|_| failed(scenario, "the run panicked".into()))
+    .unwrap_or_else(|_| failed(config, scenario, "the run panicked".into()))
 }
 
 fn store(slot: &Mutex<Option<ScenarioScore>>, score: ScenarioScore) {
@@ -666,8 +726,9 @@ fn store(slot: &Mutex<Option<ScenarioScore>>, score: ScenarioScore) {
     }
 }
 
-fn failed(scenario: Scenario, why: String) -> ScenarioScore {
-    ScenarioScore {
+/// A run that failed before it gave any row: diverged at once (`config`: the candidate's).
+fn failed(config: &Config, scenario: Scenario, why: String) -> ScenarioScore {
+    let mut score = ScenarioScore {
         scenario,
         itse_10s: f64::NAN,
         itse_20s: None,
@@ -675,10 +736,14 @@ fn failed(scenario: Scenario, why: String) -> ScenarioScore {
         u_power_share_above_50hz: f64::NAN,
         saturated_ticks_after_0_5s: 0,
         min_g_hat: f64::NAN,
+        g_hat_shortfall_s: 0.0,
         projection_ticks: 0,
+        completed: 0.0,
         diverged: Some(why),
-        cost: 2.0 * DIVERGENCE_PENALTY,
-    }
+        cost: 0.0,
+    };
+    score.cost = scenario_cost(config, &score);
+    score
 }
 
 fn evaluate_one(runner: &Runner, base: &Config, scenario: Scenario) -> ScenarioScore {
@@ -688,7 +753,7 @@ fn evaluate_one(runner: &Runner, base: &Config, scenario: Scenario) -> ScenarioS
         Evaluator::InProcess => {
             config.run.mode = Mode::Inprocess;
             if let Err(e) = config.validate() {
-                return failed(scenario, format!("invalid: {e}"));
+                return failed(&config, scenario, format!("invalid: {e}"));
             }
             evaluate_inprocess(&config, scenario)
         }
@@ -711,7 +776,7 @@ fn evaluate_inprocess(config: &Config, scenario: Scenario) -> ScenarioScore {
     });
     match outcome {
         Ok(outcome) => score_rows(config, &rows, &outcome.faults, outcome.fallen_at, aborted),
-        Err(e) => failed(scenario, e.to_string()),
+        Err(e) => failed(config, scenario, e.to_string()),
     }
 }
 
@@ -730,16 +795,21 @@ fn evaluate_lockstep(
     config.controller.resume_from_checkpoint = false;
     config.supervision.restart = false;
     if let Err(e) = config.validate() {
-        return failed(scenario, format!("invalid: {e}"));
+        return failed(&config, scenario, format!("invalid: {e}"));
     }
     let dir = std::env::temp_dir().join(format!("afsmc-{instance}"));
     let _ = std::fs::remove_dir_all(&dir);
     if let Err(e) = std::fs::create_dir_all(&dir) {
-        return failed(scenario, format!("cannot create {}: {e}", dir.display()));
+        return failed(
+            &config,
+            scenario,
+            format!("cannot create {}: {e}", dir.display()),
+        );
     }
     let config_path = dir.join("config.toml");
     let score = match std::fs::write(&config_path, config.to_toml()) {
         Err(e) => failed(
+            &config,
             scenario,
             format!("cannot write {}: {e}", config_path.display()),
         ),
@@ -750,15 +820,19 @@ fn evaluate_lockstep(
                 ..LaunchOptions::default()
             };
             match run_two_process(&config, &config_path, &dir, instance, None, options, stop) {
-                Err(e) => failed(scenario, format!("{e:#}")),
+                Err(e) => failed(&config, scenario, format!("{e:#}")),
                 Ok(o) => {
                     let lost = o.timing.lost_telemetry_rows;
                     if o.interrupted && o.aborted.is_none() {
-                        failed(scenario, "interrupted by a signal".into())
+                        failed(&config, scenario, "interrupted by a signal".into())
                     } else if let (Some(why), None, None) = (&o.failure, &o.aborted, o.fallen_at) {
-                        failed(scenario, plant_said(why, &dir))
+                        failed(&config, scenario, plant_said(why, &dir))
                     } else if lost > 0 {
-                        failed(scenario, format!("{lost} telemetry rows were lost"))
+                        failed(
+                            &config,
+                            scenario,
+                            format!("{lost} telemetry rows were lost"),
+                        )
                     } else {
                         score_rows(&config, &o.rows, &o.faults, o.fallen_at, o.aborted)
                     }
@@ -785,7 +859,10 @@ struct Search<'a> {
     runner: Runner,
     evaluations: Vec<Evaluation>,
     cache: HashMap<Vec<u64>, f64>,
+    /// The lowest J so far.
     best: usize,
+    /// The lowest J so far among the candidates that meet every constraint.
+    best_accepted: Option<usize>,
     run: usize,
     exploring: bool,
     progress: &'a mut dyn FnMut(&Progress),
@@ -876,15 +953,25 @@ impl Search<'_> {
         let cost: f64 = scores.iter().map(|s| s.cost).sum();
         let ln = if cost.is_nan() { f64::MAX } else { cost.ln() };
         self.cache.insert(key, ln);
-        self.evaluations.push(Evaluation {
+        let config = candidate(&self.options.base, &self.options.parameters, &values);
+        let evaluation = Evaluation {
             values,
             scores,
             cost,
-        });
+        };
+        let accepted = meets_constraints(&config, &evaluation);
+        self.evaluations.push(evaluation);
         let index = self.evaluations.len() - 1;
         let improved = index == 0 || cost < self.evaluations[self.best].cost;
         if improved {
             self.best = index;
+        }
+        if accepted
+            && self
+                .best_accepted
+                .is_none_or(|b| cost < self.evaluations[b].cost)
+        {
+            self.best_accepted = Some(index);
         }
         (self.progress)(&Progress {
             evaluation: index + 1,
@@ -1069,6 +1156,7 @@ pub fn tune(
         evaluations: Vec::with_capacity(options.budget),
         cache: HashMap::new(),
         best: 0,
+        best_accepted: None,
         run: 0,
         exploring: true,
         progress,
@@ -1134,9 +1222,14 @@ pub fn tune(
         return Err(TuneError::InterruptedBeforeFirst);
     }
     let interrupted = stopped() && s.evaluations.len() < options.budget;
-    let best = s.evaluations[s.best].clone();
+    let best_overall = s.evaluations[s.best].clone();
+    let best = s
+        .best_accepted
+        .map_or_else(|| best_overall.clone(), |b| s.evaluations[b].clone());
     let before = s.evaluations[0].clone();
     Ok(TuneResult {
+        accepted: s.best_accepted.is_some(),
+        best_overall,
         interrupted,
         budget: options.budget,
         parameters: options.parameters.clone(),
@@ -1155,57 +1248,389 @@ pub const MAX_TOTAL_VARIATION_PER_S: f64 = TOTAL_VARIATION_SCALE;
 /// cost's P0: the `tuned` profile's limit).
 pub const MAX_POWER_SHARE_ABOVE_50HZ: f64 = 10.0 * POWER_SHARE_SCALE;
 
-/// The constraints the cost prices, checked on one evaluation in the configuration it
-/// ran with: each failure in plain words, none if the candidate meets them all.
+/// A constraint a candidate must meet in every scenario to be accepted. This one list is
+/// both what the acceptance checks ([`constraint_failures`]) and what the cost prices
+/// ([`scenario_cost`]): a new constraint is a new variant, with its measure, its limit
+/// and its words here, and nothing else to change.
 ///
-/// In every scenario: no divergence; u varies by less than
-/// [`MAX_TOTAL_VARIATION_PER_S`]; u is never saturated after [`SATURATION_FREE_S`]; the raw ĝ
-/// stays at or above g-min (a raw ĝ at or below 0 turns the control's sign around; one
-/// between 0 and g-min is only held up by the projection). Where the ideal u is smooth
-/// (no sensor noise, no step in d): u's power share above 50 Hz is below
-/// [`MAX_POWER_SHARE_ABOVE_50HZ`].
-pub fn constraint_failures(config: &Config, evaluation: &Evaluation) -> Vec<String> {
-    let mut failures = Vec::new();
-    let g_min = config.controller.afsmc.g_min;
-    for sc in &evaluation.scores {
-        let name = sc.scenario.name();
-        if let Some(why) = &sc.diverged {
-            failures.push(format!("{name}: the run diverged ({why})"));
-            continue;
-        }
-        if !(sc.u_total_variation_per_s < MAX_TOTAL_VARIATION_PER_S) {
-            failures.push(format!(
-                "{name}: u chatters: it varies by {:.1}/s, the limit is {MAX_TOTAL_VARIATION_PER_S}/s",
-                sc.u_total_variation_per_s
-            ));
-        }
-        let mut scenario = config.clone();
-        scenario.apply_scenario(sc.scenario);
-        if smooth(&scenario) && !(sc.u_power_share_above_50hz < MAX_POWER_SHARE_ABOVE_50HZ) {
-            failures.push(format!(
-                "{name}: u chatters: {:.3e} of its power lies above 50 Hz, the limit is {MAX_POWER_SHARE_ABOVE_50HZ:e}",
-                sc.u_power_share_above_50hz
-            ));
-        }
-        if sc.saturated_ticks_after_0_5s > 0 {
-            failures.push(format!(
-                "{name}: u was saturated at {} ticks after {SATURATION_FREE_S} s (allowed: none)",
-                sc.saturated_ticks_after_0_5s
-            ));
-        }
-        if sc.min_g_hat <= 0.0 {
-            failures.push(format!(
-                "{name}: the raw ĝ went down to {:.3e}: at or below 0 it turns the control's sign around",
-                sc.min_g_hat
-            ));
-        } else if !(sc.min_g_hat >= g_min) {
-            failures.push(format!(
-                "{name}: the raw ĝ went down to {:.3e}, below g-min = {g_min}: only the projection held it up",
-                sc.min_g_hat
-            ));
+/// Each constraint has an excess in every scenario's run ([`Constraint::excess`]): 0 when
+/// the run meets it, a positive figure of how far it is off when not. Its price in the
+/// cost is 0 when met, else `weight · B · (1 + e/(1 + e))` for excess e, with B (the
+/// [`violation_unit`]) above the cost of any candidate that meets every constraint. So a
+/// candidate that breaks a constraint costs more than any that breaks none, the search
+/// still sees which of two such candidates is nearer, and a run that diverged (whose
+/// weight is above the sum of the others' prices) costs more than one that stays up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Constraint {
+    /// The run completes: no fall, every value finite, no state sample rejected, not
+    /// ended by the safety envelope (excess: 2 − the completed fraction).
+    Completes,
+    /// u varies by less than [`MAX_TOTAL_VARIATION_PER_S`] (t ≥ 2 s; excess: TV/limit).
+    TotalVariation,
+    /// Where the ideal u is smooth (no sensor noise, no encoder, no step in d), less than
+    /// [`MAX_POWER_SHARE_ABOVE_50HZ`] of u's power lies above 50 Hz (excess: share/limit).
+    PowerAbove50Hz,
+    /// u is never saturated after [`SATURATION_FREE_S`] (excess: the saturated time, s).
+    NoLateSaturation,
+    /// The raw ĝ stays at or above g-min (a raw ĝ at or below 0 turns the control's sign
+    /// around; one between 0 and g-min is only held up by the projection). Excess: how
+    /// far and how long, ∫ max(0, 1 − ĝ/g-min) dt in s.
+    GHatAboveGMin,
+}
+
+impl Constraint {
+    /// Every constraint, in the order the failures are listed.
+    pub const ALL: [Constraint; 5] = [
+        Constraint::Completes,
+        Constraint::TotalVariation,
+        Constraint::PowerAbove50Hz,
+        Constraint::NoLateSaturation,
+        Constraint::GHatAboveGMin,
+    ];
+
+    /// In a few words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Constraint::Completes => "the run completes (no fall, nothing non-finite)",
+            Constraint::TotalVariation => "u varies by less than the limit per second",
+            Constraint::PowerAbove50Hz => "u's power above 50 Hz below the limit",
+            Constraint::NoLateSaturation => "u never saturated after the start",
+            Constraint::GHatAboveGMin => "the raw ĝ at or above g-min",
         }
     }
+
+    /// The constraint applies to this run (`config`: the scenario's): only a run that did
+    /// not diverge is held to the others, and the power share only where u should be smooth.
+    fn applies(self, config: &Config, score: &ScenarioScore) -> bool {
+        match self {
+            Constraint::Completes => true,
+            _ if score.diverged.is_some() => false,
+            Constraint::PowerAbove50Hz => smooth(config),
+            _ => true,
+        }
+    }
+
+    /// 0 when the run (of `config`, the scenario's) meets the constraint; how far it is
+    /// off, > 0, when not.
+    pub fn excess(self, config: &Config, score: &ScenarioScore) -> f64 {
+        if !self.applies(config, score) {
+            return 0.0;
+        }
+        let ratio = |value: f64, limit: f64| match value < limit {
+            true => 0.0,
+            false if value.is_finite() => value / limit,
+            false => 1.0,
+        };
+        match self {
+            Constraint::Completes => match score.diverged {
+                Some(_) => 2.0 - score.completed,
+                None => 0.0,
+            },
+            Constraint::TotalVariation => {
+                ratio(score.u_total_variation_per_s, MAX_TOTAL_VARIATION_PER_S)
+            }
+            Constraint::PowerAbove50Hz => {
+                ratio(score.u_power_share_above_50hz, MAX_POWER_SHARE_ABOVE_50HZ)
+            }
+            Constraint::NoLateSaturation => {
+                score.saturated_ticks_after_0_5s as f64 * config.period_s()
+            }
+            Constraint::GHatAboveGMin => {
+                let g_min = config.controller.afsmc.g_min;
+                if score.min_g_hat >= g_min {
+                    0.0
+                } else {
+                    // At least the deepest tick's share (a score made by hand may lack the
+                    // integral); 1 tick at g-min's depth when ĝ is not a number.
+                    let deepest = (1.0 - score.min_g_hat / g_min) * config.period_s();
+                    let floor = if deepest.is_finite() {
+                        deepest
+                    } else {
+                        config.period_s()
+                    };
+                    score.g_hat_shortfall_s.max(floor)
+                }
+            }
+        }
+    }
+
+    /// The run's figure that the constraint bounds: the completed fraction, TV(u)/s, the
+    /// power share above 50 Hz, the saturated ticks after 0.5 s, the raw ĝ's minimum.
+    pub fn value(self, score: &ScenarioScore) -> f64 {
+        match self {
+            Constraint::Completes => score.completed,
+            Constraint::TotalVariation => score.u_total_variation_per_s,
+            Constraint::PowerAbove50Hz => score.u_power_share_above_50hz,
+            Constraint::NoLateSaturation => score.saturated_ticks_after_0_5s as f64,
+            Constraint::GHatAboveGMin => score.min_g_hat,
+        }
+    }
+
+    /// A larger [`Constraint::value`] is nearer to meeting it.
+    fn higher_is_better(self) -> bool {
+        matches!(self, Constraint::Completes | Constraint::GHatAboveGMin)
+    }
+
+    /// The limit of [`Constraint::value`], in words.
+    fn limit(self, config: &Config) -> String {
+        match self {
+            Constraint::Completes => "1 (the whole run)".into(),
+            Constraint::TotalVariation => format!("below {MAX_TOTAL_VARIATION_PER_S}/s"),
+            Constraint::PowerAbove50Hz => format!("below {MAX_POWER_SHARE_ABOVE_50HZ:e}"),
+            Constraint::NoLateSaturation => "0".into(),
+            Constraint::GHatAboveGMin => format!("g-min = {}", config.controller.afsmc.g_min),
+        }
+    }
+
+    /// The price weight: 1, and for a run that diverged more than every other
+    /// constraint's price in every scenario together.
+    fn weight(self) -> f64 {
+        match self {
+            Constraint::Completes => (2 * Scenario::ALL.len() * Constraint::ALL.len() + 1) as f64,
+            _ => 1.0,
+        }
+    }
+
+    /// The constraint's price in the cost for `excess` (0 when met).
+    pub fn price(self, config: &Config, excess: f64) -> f64 {
+        if excess > 0.0 {
+            self.weight() * violation_unit(config) * (1.0 + excess / (1.0 + excess))
+        } else {
+            0.0
+        }
+    }
+
+    /// The failure in plain words (`config`: the scenario's), `None` if the run meets it.
+    pub fn failure(self, config: &Config, score: &ScenarioScore) -> Option<String> {
+        if self.excess(config, score) <= 0.0 {
+            return None;
+        }
+        let name = score.scenario.name();
+        Some(match self {
+            Constraint::Completes => format!(
+                "{name}: the run diverged ({})",
+                score.diverged.as_deref().unwrap_or("")
+            ),
+            Constraint::TotalVariation => format!(
+                "{name}: u chatters: it varies by {:.1}/s, the limit is {MAX_TOTAL_VARIATION_PER_S}/s",
+                score.u_total_variation_per_s
+            ),
+            Constraint::PowerAbove50Hz => format!(
+                "{name}: u chatters: {:.3e} of its power lies above 50 Hz, the limit is {MAX_POWER_SHARE_ABOVE_50HZ:e}",
+                score.u_power_share_above_50hz
+            ),
+            Constraint::NoLateSaturation => format!(
+                "{name}: u was saturated at {} ticks after {SATURATION_FREE_S} s (allowed: none)",
+                score.saturated_ticks_after_0_5s
+            ),
+            Constraint::GHatAboveGMin if score.min_g_hat <= 0.0 => format!(
+                "{name}: the raw ĝ went down to {:.3e}: at or below 0 it turns the control's sign around",
+                score.min_g_hat
+            ),
+            Constraint::GHatAboveGMin => format!(
+                "{name}: the raw ĝ went down to {:.3e}, below g-min = {}: only the projection held it up",
+                score.min_g_hat, config.controller.afsmc.g_min
+            ),
+        })
+    }
+
+    /// What can change a constraint that held back every candidate of a search over
+    /// `searched` (a remedy already in use is not named).
+    fn remedies(self, searched: &[Parameter]) -> Vec<String> {
+        let unsearched = |p: Parameter| !searched.contains(&p);
+        let mut r = Vec::new();
+        match self {
+            Constraint::Completes => r.push(
+                "start from gains that hold this plant (--config or --profile), or a smaller --step to stay near them".into(),
+            ),
+            Constraint::TotalVariation | Constraint::PowerAbove50Hz => {
+                for p in [Parameter::StateWidth, Parameter::SwitchingWidth] {
+                    if unsearched(p) {
+                        r.push(format!("search the basis too (--params …,{p})"));
+                    }
+                }
+                r.push("a limit on u's rate (controller.afsmc.u-rate-max-per-tick)".into());
+            }
+            Constraint::NoLateSaturation => r.push(
+                "a larger controller.afsmc.u-max, up to what the actuator can give (plant.actuator-u-max)".into(),
+            ),
+            Constraint::GHatAboveGMin => {
+                if unsearched(Parameter::ThetaInit) {
+                    r.push(format!(
+                        "search where ĝ starts too (--params …,{})",
+                        Parameter::ThetaInit
+                    ));
+                }
+            }
+        }
+        r
+    }
+}
+
+/// Above c_s of any run that meets every constraint: it stays within
+/// `limits.fallen-angle-rad` for its 10 s, so |e| ≤ fallen angle + |amplitude| and
+/// ITSE(10 s) ≤ 50·(that)²; its total variation term is below 1, its power term below
+/// 10·log10(11), and it has no saturated tick.
+fn accepted_scenario_bound(config: &Config) -> f64 {
+    let e_max = config.limits.fallen_angle_rad.abs() + config.reference.amplitude_rad.abs();
+    let itse_max = 50.0 * e_max * e_max;
+    itse_max / ITSE_SCALE
+        + 1.0
+        + 10.0 * (1.0 + MAX_POWER_SHARE_ABOVE_50HZ / POWER_SHARE_SCALE).log10()
+}
+
+/// B of the constraints' price: above the cost of any candidate that meets every
+/// constraint in up to every scenario (eight times the most such a run can cost).
+pub fn violation_unit(config: &Config) -> f64 {
+    (accepted_scenario_bound(config) * Scenario::ALL.len() as f64).ceil()
+}
+
+/// The constraints, checked on one evaluation in the configuration it ran with: each
+/// failure in plain words, none if the candidate meets them all.
+pub fn constraint_failures(config: &Config, evaluation: &Evaluation) -> Vec<String> {
+    let mut failures = Vec::new();
+    for sc in &evaluation.scores {
+        let mut scenario = config.clone();
+        scenario.apply_scenario(sc.scenario);
+        failures.extend(
+            Constraint::ALL
+                .iter()
+                .filter_map(|c| c.failure(&scenario, sc)),
+        );
+    }
     failures
+}
+
+/// The candidate meets every constraint in every scenario.
+pub fn meets_constraints(config: &Config, evaluation: &Evaluation) -> bool {
+    evaluation.scores.iter().all(|sc| {
+        let mut scenario = config.clone();
+        scenario.apply_scenario(sc.scenario);
+        Constraint::ALL
+            .iter()
+            .all(|c| c.excess(&scenario, sc) <= 0.0)
+    })
+}
+
+/// A constraint that candidates of a search broke, and the one nearest to meeting it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HeldBack {
+    pub constraint: Constraint,
+    /// How many of the evaluated candidates broke it.
+    pub broken_by: usize,
+    /// Of the evaluated candidates that it applied to (in at least one scenario: only a
+    /// run that did not diverge is held to the constraints beside divergence).
+    pub of: usize,
+    /// The constraint's figure ([`Constraint::value`]) in the candidate nearest to
+    /// meeting it, taken in that candidate's worst scenario.
+    pub closest: f64,
+    /// That candidate's values (in the order of [`TuneResult::parameters`]).
+    pub closest_values: Vec<f64>,
+    /// The limit, in words.
+    pub limit: String,
+}
+
+/// Every constraint that some evaluated candidate broke, in the order of
+/// [`Constraint::ALL`].
+pub fn held_back(result: &TuneResult) -> Vec<HeldBack> {
+    let configs: Vec<Config> = result
+        .evaluations
+        .iter()
+        .map(|e| candidate(&result.config, &result.parameters, &e.values))
+        .collect();
+    let mut out = Vec::new();
+    for c in Constraint::ALL {
+        let (mut broken_by, mut of) = (0, 0);
+        let mut closest: Option<(f64, &Evaluation)> = None;
+        for (e, config) in result.evaluations.iter().zip(&configs) {
+            let mut worst: Option<f64> = None;
+            let mut broken = false;
+            for sc in &e.scores {
+                let mut scenario = config.clone();
+                scenario.apply_scenario(sc.scenario);
+                if !c.applies(&scenario, sc) {
+                    continue;
+                }
+                broken |= c.excess(&scenario, sc) > 0.0;
+                let v = c.value(sc);
+                worst = Some(match worst {
+                    None => v,
+                    Some(w) if c.higher_is_better() => w.min(v),
+                    Some(w) => w.max(v),
+                });
+            }
+            broken_by += usize::from(broken);
+            of += usize::from(worst.is_some());
+            if let Some(w) = worst.filter(|w| !w.is_nan()) {
+                let nearer = closest.is_none_or(|(best, _)| {
+                    if c.higher_is_better() {
+                        w > best
+                    } else {
+                        w < best
+                    }
+                });
+                if nearer {
+                    closest = Some((w, e));
+                }
+            }
+        }
+        if broken_by > 0 {
+            out.push(HeldBack {
+                constraint: c,
+                broken_by,
+                of,
+                closest: closest.map_or(f64::NAN, |(v, _)| v),
+                closest_values: closest.map_or_else(Vec::new, |(_, e)| e.values.clone()),
+                limit: c.limit(&result.config),
+            });
+        }
+    }
+    out
+}
+
+/// Why a search that found no candidate meeting every constraint ends in a refusal, in
+/// plain words: the constraints that every candidate broke, the closest each came, and
+/// what can change it (only what the search did not already try). Empty when a
+/// candidate was accepted.
+pub fn refusal(result: &TuneResult) -> Vec<String> {
+    if result.accepted {
+        return Vec::new();
+    }
+    let mut lines = vec![format!(
+        "none of the {} evaluated candidates met every constraint",
+        result.evaluations.len()
+    )];
+    let held = held_back(result);
+    let mut remedies: Vec<String> = Vec::new();
+    for h in held.iter().filter(|h| h.broken_by == h.of) {
+        lines.push(format!(
+            "every candidate{} broke \"{}\": the closest came to {} ({}), at {}",
+            if h.of < result.evaluations.len() {
+                " that stayed up"
+            } else {
+                ""
+            },
+            h.constraint.describe(),
+            sci(h.closest),
+            h.limit,
+            values_text(&result.parameters, &h.closest_values)
+        ));
+        for r in h.constraint.remedies(&result.parameters) {
+            if !remedies.contains(&r) {
+                remedies.push(r);
+            }
+        }
+    }
+    if held.iter().all(|h| h.broken_by < h.of) {
+        lines.push(
+            "each constraint was met by some candidate, never all of them by one: a larger --budget or another --seed may find one that meets them all".into(),
+        );
+    } else if remedies.is_empty() {
+        lines.push("no parameter of this search moves what held them back".into());
+    } else {
+        lines.push(format!("what can change it: {}", remedies.join("; ")));
+    }
+    lines
 }
 
 /// The ideal u is smooth: no sensor noise, no encoder's quantisation (noise of its own:
@@ -1392,6 +1817,25 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
         for f in &failures {
             let _ = writeln!(s, "#   {f}");
         }
+        for line in refusal(result) {
+            let _ = writeln!(s, "# {line}.");
+        }
+    } else if result.best_overall.values != result.best.values {
+        let overall = candidate(
+            &result.config,
+            &result.parameters,
+            &result.best_overall.values,
+        );
+        let _ = writeln!(
+            s,
+            "# The best that meets every constraint (J = {}); the best overall, {} (J = {}), fails:",
+            sci(result.best.cost),
+            values_text(&result.parameters, &result.best_overall.values),
+            sci(result.best_overall.cost)
+        );
+        for f in constraint_failures(&overall, &result.best_overall) {
+            let _ = writeln!(s, "#   {f}");
+        }
     }
     let names: Vec<_> = result.parameters.iter().map(|p| p.name()).collect();
     let _ = writeln!(
@@ -1411,7 +1855,9 @@ pub fn profile_toml(result: &TuneResult, command: &str) -> Result<String, TuneEr
     );
     let _ = writeln!(
         s,
-        "# (+ {DIVERGENCE_PENALTY:e}·(2 − completed fraction) if diverged); J = {} (before: {}).",
+        "# (+ for each constraint broken w·B·(1 + e/(1 + e)), e its excess, B = {}, w = 1, {} for a divergence); J = {} (before: {}).",
+        sci(violation_unit(&result.config)),
+        Constraint::Completes.weight(),
         sci(result.best.cost),
         sci(result.before.cost)
     );
@@ -1505,6 +1951,16 @@ pub fn before_after_table(result: &TuneResult) -> String {
         .collect();
     let _ = writeln!(s, "  {}", names.join(" · "));
     s
+}
+
+/// "k1 = 3, r1 = 50, …".
+fn values_text(parameters: &[Parameter], values: &[f64]) -> String {
+    let v: Vec<String> = parameters
+        .iter()
+        .zip(values)
+        .map(|(p, v)| format!("{p} = {v}"))
+        .collect();
+    v.join(", ")
 }
 
 fn short(v: f64) -> String {
@@ -1769,9 +2225,15 @@ mod tests {
             score.diverged.as_deref().unwrap_or("").starts_with("fell"),
             "{score:?}"
         );
-        assert!(score.cost > DIVERGENCE_PENALTY);
-        // The bound of a run that stays within ±π/3 for 10 s: ITSE < 50·(π/3 + 0.1)².
+        assert!(score.completed < 1.0, "{score:?}");
+        let unit = violation_unit(&config);
+        assert!(
+            score.cost >= Constraint::Completes.weight() * unit,
+            "{score:?}"
+        );
+        // The bound of a run that stays within ±π/3 for 10 s: ITSE < 50·(π/3 + 0.1)², in
+        // each of the 8 scenarios.
         let worst_itse = 50.0 * (std::f64::consts::FRAC_PI_3 + 0.1_f64).powi(2);
-        assert!(worst_itse / ITSE_SCALE < DIVERGENCE_PENALTY);
+        assert!(8.0 * (worst_itse / ITSE_SCALE + 12.0) < unit);
     }
 }

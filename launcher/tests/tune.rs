@@ -427,3 +427,247 @@ fn sigint_during_afsmc_tune_writes_the_best_so_far_and_it_runs() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A run of `scenario` that meets every constraint with the least margin there is: the
+/// ITSE of a pendulum at the fall limit for 10 s, u varying just under the limit, its
+/// power share just under the limit, the raw ĝ at g-min.
+fn worst_accepted(config: &Config, scenario: Scenario) -> tune::ScenarioScore {
+    let e = config.limits.fallen_angle_rad + config.reference.amplitude_rad;
+    tune::ScenarioScore {
+        scenario,
+        itse_10s: 50.0 * e * e,
+        itse_20s: None,
+        u_total_variation_per_s: tune::MAX_TOTAL_VARIATION_PER_S * (1.0 - 1e-12),
+        u_power_share_above_50hz: tune::MAX_POWER_SHARE_ABOVE_50HZ * (1.0 - 1e-12),
+        saturated_ticks_after_0_5s: 0,
+        min_g_hat: config.controller.afsmc.g_min,
+        g_hat_shortfall_s: 0.0,
+        projection_ticks: 0,
+        completed: 1.0,
+        diverged: None,
+        cost: 0.0,
+    }
+}
+
+/// A run of `scenario` as good as can be but for breaking `constraint` by the least
+/// amount there is. Every constraint has its arm: a new one does not compile until it
+/// has one here.
+fn just_broken(
+    config: &Config,
+    scenario: Scenario,
+    constraint: tune::Constraint,
+) -> tune::ScenarioScore {
+    use tune::Constraint as C;
+    let mut s = worst_accepted(config, scenario);
+    s.itse_10s = 0.0;
+    s.u_total_variation_per_s = 0.0;
+    s.u_power_share_above_50hz = 0.0;
+    s.min_g_hat = 1.0;
+    match constraint {
+        C::Completes => {
+            s.diverged = Some("a value was not finite at t = 20 s".into());
+            s.completed = 1.0;
+        }
+        C::TotalVariation => s.u_total_variation_per_s = tune::MAX_TOTAL_VARIATION_PER_S,
+        C::PowerAbove50Hz => s.u_power_share_above_50hz = tune::MAX_POWER_SHARE_ABOVE_50HZ,
+        C::NoLateSaturation => s.saturated_ticks_after_0_5s = 1,
+        C::GHatAboveGMin => {
+            s.min_g_hat = config.controller.afsmc.g_min * (1.0 - 1e-9);
+            s.g_hat_shortfall_s = 1e-12;
+        }
+    }
+    s
+}
+
+fn evaluation(config: &Config, scores: Vec<tune::ScenarioScore>) -> tune::Evaluation {
+    let scores: Vec<_> = scores
+        .into_iter()
+        .map(|mut s| {
+            let mut scenario = config.clone();
+            scenario.apply_scenario(s.scenario);
+            s.cost = tune::scenario_cost(&scenario, &s);
+            s
+        })
+        .collect();
+    tune::Evaluation {
+        values: vec![],
+        cost: scores.iter().map(|s| s.cost).sum(),
+        scores,
+    }
+}
+
+/// Issue 33: the cost prices every constraint that the acceptance checks. In all eight
+/// scenarios, the candidate that meets every constraint by the least margin costs less
+/// than one that is perfect in seven of them and breaks one constraint, by the least
+/// amount, in the eighth; and one that diverged costs more than one that breaks every
+/// other constraint in every scenario.
+#[test]
+fn a_candidate_that_breaks_any_constraint_costs_more_than_any_that_meets_them_all() {
+    let mut config = Config::layered(Some("tuned"), None).unwrap();
+    config.run.duration_s = 20.0;
+    let worst = evaluation(
+        &config,
+        Scenario::ALL
+            .iter()
+            .map(|&s| worst_accepted(&config, s))
+            .collect(),
+    );
+    assert!(tune::meets_constraints(&config, &worst), "{worst:?}");
+    assert_eq!(
+        tune::constraint_failures(&config, &worst),
+        Vec::<String>::new()
+    );
+    let mut checked = 0;
+    for c in tune::Constraint::ALL {
+        for broken_in in Scenario::ALL {
+            let mut scenario = config.clone();
+            scenario.apply_scenario(broken_in);
+            // The power share is held to its limit only where u should be smooth.
+            let smooth = !matches!(
+                broken_in,
+                Scenario::Noisy | Scenario::Step | Scenario::Encoder
+            );
+            if c == tune::Constraint::PowerAbove50Hz && !smooth {
+                let s = just_broken(&config, broken_in, c);
+                assert_eq!(c.excess(&scenario, &s), 0.0, "{}", broken_in.name());
+                continue;
+            }
+            let scores = Scenario::ALL
+                .iter()
+                .map(|&s| {
+                    let mut best = just_broken(&config, s, c);
+                    if s != broken_in {
+                        best = worst_accepted(&config, s);
+                        best.itse_10s = 0.0;
+                        best.u_total_variation_per_s = 0.0;
+                        best.u_power_share_above_50hz = 0.0;
+                        best.min_g_hat = 1.0;
+                    }
+                    best
+                })
+                .collect();
+            let bad = evaluation(&config, scores);
+            assert!(!tune::meets_constraints(&config, &bad), "{c:?}");
+            let failures = tune::constraint_failures(&config, &bad);
+            assert_eq!(
+                failures.len(),
+                1,
+                "{c:?} in {}: {failures:?}",
+                broken_in.name()
+            );
+            assert!(
+                failures[0].starts_with(&format!("{}: ", broken_in.name())),
+                "{failures:?}"
+            );
+            assert!(
+                bad.cost > worst.cost,
+                "{c:?} broken in {}: J {} ≤ the worst accepted J {}",
+                broken_in.name(),
+                bad.cost,
+                worst.cost
+            );
+            checked += 1;
+        }
+    }
+    // Five constraints in eight scenarios, the power share in five of them.
+    assert_eq!(checked, 4 * 8 + 5);
+
+    // Diverged, just: worse than breaking every other constraint everywhere, a lot.
+    let everything_else = evaluation(
+        &config,
+        Scenario::ALL
+            .iter()
+            .map(|&s| {
+                let mut x = worst_accepted(&config, s);
+                x.u_total_variation_per_s = 1e9;
+                x.u_power_share_above_50hz = 1.0;
+                x.saturated_ticks_after_0_5s = 20_000;
+                x.min_g_hat = -1e9;
+                x.g_hat_shortfall_s = 1e9;
+                x
+            })
+            .collect(),
+    );
+    let fell = evaluation(
+        &config,
+        vec![just_broken(
+            &config,
+            Scenario::Nominal,
+            tune::Constraint::Completes,
+        )],
+    );
+    assert!(
+        fell.cost > everything_else.cost,
+        "{} ≤ {}",
+        fell.cost,
+        everything_else.cost
+    );
+    // Nearer is cheaper: a shallower or shorter ĝ dip, a u nearer its limit.
+    let dip = |depth: f64, seconds: f64| {
+        let mut s = worst_accepted(&config, Scenario::Rig);
+        s.min_g_hat = config.controller.afsmc.g_min * (1.0 - depth);
+        s.g_hat_shortfall_s = depth * seconds;
+        let mut rig = config.clone();
+        rig.apply_scenario(Scenario::Rig);
+        tune::scenario_cost(&rig, &s)
+    };
+    assert!(dip(0.1, 1.0) < dip(0.2, 1.0));
+    assert!(dip(0.1, 1.0) < dip(0.1, 2.0));
+}
+
+/// Issue 33: when no candidate can meet a constraint, the search says which held every
+/// candidate back, the closest it came, and a remedy that works: here g-min above where
+/// ĝ starts (0.1: g-min = 0.15), with k1 and r3 searched; searching ĝ's start (theta-init) as well
+/// finds a candidate that meets every constraint, and that is the result.
+#[test]
+fn a_refusal_names_what_held_every_candidate_back_and_the_remedy_works() {
+    let mut options = small_search(1);
+    options.base.controller.afsmc.g_min = 0.15;
+    options.base.controller.afsmc.projection = true;
+    options.budget = 8;
+    let result = tune::tune(&options, &mut |_| {}).unwrap();
+    assert!(!result.accepted);
+    assert_eq!(result.best.values, result.best_overall.values);
+    let held = tune::held_back(&result);
+    let g_hat = held
+        .iter()
+        .find(|h| h.constraint == tune::Constraint::GHatAboveGMin)
+        .unwrap();
+    // Every candidate that stayed up broke it (one that diverged everywhere is held
+    // back by that first).
+    assert_eq!(g_hat.broken_by, g_hat.of);
+    assert!(g_hat.of >= result.evaluations.len() / 2, "{g_hat:?}");
+    assert!(g_hat.closest < 0.15 && g_hat.closest > 0.0, "{g_hat:?}");
+    let lines = tune::refusal(&result);
+    assert!(
+        lines.iter().any(|l| l.starts_with("every candidate")
+            && l.contains(" broke \"the raw ĝ at or above g-min\": the closest came to ")
+            && l.contains("(g-min = 0.15)")),
+        "{lines:#?}"
+    );
+    let hint = lines.last().unwrap();
+    assert!(hint.contains("--params …,theta-init"), "{hint}");
+    assert!(!hint.contains("--budget"), "{hint}");
+    let text = tune::profile_toml(&result, "afsmc tune --test").unwrap();
+    assert!(text.contains("# FAILS the tuner's constraints:"), "{text}");
+    assert!(
+        text.contains(" broke \"the raw ĝ at or above g-min\""),
+        "{text}"
+    );
+
+    options.parameters.push(Parameter::ThetaInit);
+    options.budget = 24;
+    options.step_decades = 0.5;
+    let result = tune::tune(&options, &mut |_| {}).unwrap();
+    assert!(result.accepted, "{:#?}", tune::refusal(&result));
+    assert!(tune::meets_constraints(&result.config, &result.best));
+    assert!(result.config.controller.afsmc.theta_init >= 0.15);
+    // The best accepted is the lowest J of those accepted.
+    for e in &result.evaluations {
+        let config = tune::candidate(&options.base, &options.parameters, &e.values);
+        if tune::meets_constraints(&config, e) {
+            assert!(result.best.cost <= e.cost);
+        }
+    }
+    assert!(tune::refusal(&result).is_empty());
+}

@@ -230,17 +230,22 @@ struct RunArgs {
                   first tick the pendulum has fallen, a value is not finite, or u has been at \
                   the actuator limit on every tick for 1 s after 0.5 s: that run counts as \
                   diverged and the search goes on. \
+                  The constraints: in every scenario the run completes, u varies by less \
+                  than 60/s, is never saturated after 0.5 s and the raw ĝ stays at or above \
+                  g-min; where the ideal u is smooth (no sensor noise, encoder or step \
+                  disturbance), less than 1e-6 of u's power lies above 50 Hz. \
                   Cost J = Σ over the scenarios of ITSE(10 s)/4.6e-6 + (TV(u)/60)² + \
-                  10·log10(1 + P/1e-7) (P: u's power share above 50 Hz, where there is no \
-                  sensor noise nor a step disturbance) + the saturated ticks after 0.5 s; a run that diverged costs \
-                  1e8·(2 − completed fraction) instead. Writes the best as a profile TOML (only the keys that differ \
-                  from liu) and prints a before/after table and the trade-off between \
-                  nominal ITSE and noisy total variation. The best profile is checked against \
-                  the constraints the cost prices (in every scenario u varies by less than 60/s, \
-                  is never saturated after 0.5 s and the raw ĝ stays at or above g-min; where \
-                  the ideal u is smooth, less than 1e-6 of u's power lies above 50 Hz): when it \
-                  fails one, the file's header and the end of the output say which, and the exit \
-                  code is 1 unless --allow-failing. Ctrl-C (SIGINT) or SIGTERM stops the search \
+                  10·log10(1 + P/1e-7) (P: u's power share above 50 Hz, where u should be \
+                  smooth) + the saturated ticks after 0.5 s + a price for each constraint \
+                  broken, above the cost of any candidate that meets them all (a divergence's \
+                  above all the others'). Writes the best candidate that meets every \
+                  constraint as a profile TOML (only the keys that differ from liu) and \
+                  prints a before/after table and the trade-off between nominal ITSE and \
+                  noisy total variation. When no candidate met them, it writes the best \
+                  overall, and the file's header and the end of the output say what it \
+                  breaks, which constraint held every candidate back, the closest it came \
+                  and what can change it; the exit code is then 1 unless --allow-failing. \
+                  Ctrl-C (SIGINT) or SIGTERM stops the search \
                   after the evaluation under way and writes the best profile so far, marked \
                   INTERRUPTED in its header (exit code 130 or 143). Every file written loads \
                   with `afsmc run --config`."
@@ -258,7 +263,7 @@ struct TuneArgs {
           default_value = "nominal,sine,step,heavy,noisy")]
     scenarios: Vec<Scenario>,
     /// Parameters to search, comma-separated: k1, r1, r2, r3, g-min, state-width,
-    /// switching-width.
+    /// switching-width, theta-init.
     #[arg(long, value_delimiter = ',', default_value = "k1,r1,r2,r3")]
     params: Vec<tune::Parameter>,
     /// Cost evaluations (each runs every scenario once).
@@ -278,8 +283,8 @@ struct TuneArgs {
     /// by the system. The result is the same for any number.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-    /// Exit 0 even when the best profile found fails the tuner's constraints (chattering,
-    /// saturation after 0.5 s, a raw ĝ below g-min); the file says which it fails.
+    /// Exit 0 even when no candidate met the tuner's constraints (chattering, saturation
+    /// after 0.5 s, a raw ĝ below g-min, a divergence); the file says what the best fails.
     #[arg(long)]
     allow_failing: bool,
     /// Where the candidates run: inprocess (on the configuration's model; only for
@@ -1177,7 +1182,6 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
         started.elapsed().as_secs_f64(),
         args.out.display()
     );
-    let failures = tune::constraint_failures(&result.config, &result.best);
     if result.interrupted {
         eprintln!(
             "afsmc tune: interrupted after {} of {} evaluations: {} holds the best profile so far, marked INTERRUPTED in its header",
@@ -1186,28 +1190,33 @@ fn tune_command(args: TuneArgs) -> anyhow::Result<ExitCode> {
             args.out.display()
         );
     }
-    if !failures.is_empty() {
+    if result.accepted {
+        if result.best_overall.values != result.best.values {
+            eprintln!(
+                "afsmc tune: the profile is the best candidate that meets every constraint (J {:.4e}); the best overall (J {:.4e}) breaks one ({}'s header says which)",
+                result.best.cost,
+                result.best_overall.cost,
+                args.out.display()
+            );
+        }
+    } else {
         eprintln!(
-            "afsmc tune: the best profile found FAILS the tuner's constraints (listed in {}'s header too):",
+            "afsmc tune: no candidate met the tuner's constraints; the best found FAILS them (listed in {}'s header too):",
             args.out.display()
         );
-        for f in &failures {
+        for f in tune::constraint_failures(&result.config, &result.best) {
             eprintln!("  {f}");
         }
-        if !result.interrupted {
-            eprintln!(
-                "  A larger --budget, another --seed or a smaller --step may find one that meets them{}.",
-                if args.allow_failing {
-                    ""
-                } else {
-                    "; --allow-failing accepts this one (exit 0)"
-                }
-            );
+        for line in tune::refusal(&result) {
+            eprintln!("  {line}.");
+        }
+        if args.allow_failing {
+            eprintln!("  --allow-failing: written anyway (exit 0)");
         }
     }
     Ok(if result.interrupted {
         signals.exit_code()
-    } else if !failures.is_empty() && !args.allow_failing {
+    } else if !result.accepted && !args.allow_failing {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
