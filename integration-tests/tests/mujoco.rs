@@ -42,10 +42,11 @@ const LOCKSTEP_X1_RAD: f64 = 1e-10;
 /// only says the loop still tracks.
 const REALTIME_RELATIVE: f64 = 0.5;
 
-/// `afsmc tune` on the MuJoCo plant for the `rig` masses, in CI: 30 evaluations of one
-/// 10 s lockstep run each. In process on plant-sim the same search found ITSE(10 s)
-/// 7.5e-6 (docs/hil.md §7 has the full budget's figure).
-const TUNE_BUDGET: &str = "30";
+/// `afsmc tune` on the MuJoCo plant for the `rig` masses, in CI: 80 evaluations of one
+/// 10 s lockstep run each, without `--allow-failing` (issue 33: the search returns the
+/// best candidate that meets every constraint). In process on plant-sim the same search
+/// is accepted with ITSE(10 s) 5.213e-6 and the raw ĝ down to 0.1004 (g-min 0.05).
+const TUNE_BUDGET: &str = "80";
 /// What the profile found with [`TUNE_BUDGET`] must reach on the rig, through the MuJoCo
 /// plant: the issue's target.
 const TUNED_RIG_ITSE: f64 = 1e-5;
@@ -328,9 +329,10 @@ fn header_itse(profile: &str, scenario: &str) -> f64 {
 
 /// Issue 13, "tune on the plant you have": `afsmc tune` on the MuJoCo plant (a `command`
 /// plant: every candidate a lockstep run over the wire, on its own instance) for the
-/// `rig` masses. The profile it writes loads back and, run on the MuJoCo plant, holds the
-/// rig: no fall, ITSE(10 s) ≤ 1e-5, no saturation after 0.5 s, no power above 50 Hz to
-/// speak of. The same search on plant-sim finds the same ITSE within 5 %, and no run
+/// `rig` masses, accepted (exit 0, no `--allow-failing`). The profile it writes loads
+/// back and, run on the MuJoCo plant, holds the rig: no fall, ITSE(10 s) ≤ 1e-5, no
+/// saturation after 0.5 s, no power above 50 Hz to speak of, the raw ĝ at or above g-min
+/// and no projection tick. The same search on plant-sim finds the same ITSE within 5 %, and no run
 /// leaves anything behind.
 #[test]
 fn afsmc_tune_on_the_mujoco_plant_tunes_the_rig_and_the_profile_holds() {
@@ -344,15 +346,7 @@ fn afsmc_tune_on_the_mujoco_plant_tunes_the_rig_and_the_profile_holds() {
         hil("mujoco_plant.py")
     );
     let prefix = instance("mjtune");
-    let flags = [
-        "--scenarios",
-        "rig",
-        "--budget",
-        TUNE_BUDGET,
-        "--seed",
-        "1",
-        "--allow-failing",
-    ];
+    let flags = ["--scenarios", "rig", "--budget", TUNE_BUDGET, "--seed", "1"];
     let mut on_mujoco = flags.to_vec();
     on_mujoco.extend_from_slice(&["--instance", &prefix]);
     let started = std::time::Instant::now();
@@ -413,6 +407,19 @@ fn afsmc_tune_on_the_mujoco_plant_tunes_the_rig_and_the_profile_holds() {
     assert!(itse <= TUNED_RIG_ITSE, "ITSE(10 s) {itse:e}");
     assert!(power < 1e-6, "power share above 50 Hz {power:e}");
     assert_eq!(saturated_late, 0);
+    let g_min = r["config"]["controller"]["afsmc"]["g-min"]
+        .as_f64()
+        .unwrap();
+    let min_g_hat = r["tracking"]["min_g_hat"].as_f64().unwrap();
+    assert!(
+        min_g_hat >= g_min,
+        "raw ĝ down to {min_g_hat:e}, g-min {g_min}"
+    );
+    let projected = bits
+        .iter()
+        .filter(|f| (**f as u32) & afsmc_common::flags::PROJECTION != 0)
+        .count();
+    assert_eq!(projected, 0, "projection ticks");
 
     // The same seed on the same plant gives the same profile, one run at a time as well
     // as one per core (the first search ran one per core).
