@@ -2231,9 +2231,12 @@ mod tests {
             score.cost >= Constraint::Completes.weight() * unit,
             "{score:?}"
         );
-        // The bound of a run that stays within ±π/3 for 10 s: ITSE < 50·(π/3 + 0.1)², in
-        // each of the 8 scenarios.
+        // The most a run meeting every constraint costs, in each of the 8 scenarios: it
+        // stays within ±π/3 for 10 s (ITSE < 50·(π/3 + 0.1)²), its total variation term
+        // is below 1 and its power term below 10·log10(1 + 1e-6/1e-7).
         let worst_itse = 50.0 * (std::f64::consts::FRAC_PI_3 + 0.1_f64).powi(2);
-        assert!(8.0 * (worst_itse / ITSE_SCALE + 12.0) < unit);
+        let worst_accepted = worst_itse / ITSE_SCALE + 1.0 + 10.0 * 11f64.log10();
+        assert!(8.0 * worst_accepted <= unit, "{unit}");
+        assert!(8.0 * worst_accepted > unit - 1.0, "{unit}");
     }
 }
