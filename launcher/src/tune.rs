@@ -32,11 +32,12 @@
 //! - price_c: the price of each [`Constraint`] the run breaks, 0 for each it meets:
 //!   w_c·B·(1 + e/(1 + e)) for its excess e > 0 (how far it is off), with B the
 //!   [`violation_unit`], above the cost of any candidate that meets every constraint,
-//!   and w_c = 1, or 2·8·(the number of constraints) + 1 = 81 for a run that diverged (the pendulum fell, u or a metric was
-//!   not finite, a state sample was rejected, the envelope ended the run, or, over the
-//!   wire, the run failed): more than all the other prices of 8 scenarios together. The
+//!   and w_c = 1, or 2·12·(the number of constraints) + 1 = 145 for a run that diverged
+//!   (the pendulum fell, the cart reached the track's end, u or a metric was not finite,
+//!   a state sample was rejected, the envelope ended the run, or, over the wire, the run
+//!   failed): more than all the other prices of the 12 scenarios together. The
 //!   performance terms of a run that diverged are dropped, and those of a run that
-//!   breaks another constraint are capped at B/8, the most that a run meeting them all
+//!   breaks another constraint are capped at B/12, the most that a run meeting them all
 //!   can cost. So a candidate that breaks a
 //!   constraint costs more than any that meets them all, and one that diverged more
 //!   than one that stays up; a candidate that meets them all costs what it did before
@@ -90,7 +91,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::inprocess::{run_inprocess_streaming, Outcome};
 use crate::launcher::{run_two_process, Envelope, LaunchOptions};
-use crate::record::{tracking_metrics, Faults, Row};
+use crate::record::{cart_metrics, tracking_metrics, Faults, Row};
 
 /// I0 of the cost: the nominal ITSE(10 s) target, rad²·s².
 pub const ITSE_SCALE: f64 = 4.6e-6;
@@ -334,6 +335,9 @@ pub struct ScenarioScore {
     /// answered ticks, in s (0 when ĝ ≥ g-min throughout).
     pub g_hat_shortfall_s: f64,
     pub projection_ticks: u64,
+    /// Ticks with the cart beyond its soft limit (`limits.cart-position-m`, flag
+    /// CART_LIMIT).
+    pub cart_soft_limit_ticks: u64,
     /// The fraction of the configured run that was completed (1 for a whole run).
     pub completed: f64,
     /// Why the run counts as diverged, if it does.
@@ -528,6 +532,7 @@ fn score_rows(
     aborted: Option<String>,
 ) -> ScenarioScore {
     let metrics = tracking_metrics(config, rows);
+    let cart = cart_metrics(config, rows);
     let saturated_ticks_after_0_5s = rows
         .iter()
         .filter(|r| r.t > SATURATION_FREE_S && r.flags & flags::SATURATED != 0)
@@ -547,6 +552,11 @@ fn score_rows(
     } else if let Some(k) = fallen_at {
         Some(format!(
             "fell at t = {} s",
+            afsmc_common::time::tick_time_s(k, config.timing.period_ns)
+        ))
+    } else if let Some(k) = cart.track_end_tick {
+        Some(format!(
+            "the cart reached the end of its track at t = {} s",
             afsmc_common::time::tick_time_s(k, config.timing.period_ns)
         ))
     } else if f.non_finite_controls > 0 {
@@ -581,6 +591,7 @@ fn score_rows(
         min_g_hat: metrics.min_g_hat.unwrap_or(f64::NAN),
         g_hat_shortfall_s,
         projection_ticks: f.projection_active_ticks,
+        cart_soft_limit_ticks: cart.soft_limit_ticks,
         completed,
         diverged,
         cost: 0.0,
@@ -738,6 +749,7 @@ fn failed(config: &Config, scenario: Scenario, why: String) -> ScenarioScore {
         min_g_hat: f64::NAN,
         g_hat_shortfall_s: 0.0,
         projection_ticks: 0,
+        cart_soft_limit_ticks: 0,
         completed: 0.0,
         diverged: Some(why),
         cost: 0.0,
@@ -1276,16 +1288,21 @@ pub enum Constraint {
     /// around; one between 0 and g-min is only held up by the projection). Excess: how
     /// far and how long, ∫ max(0, 1 − ĝ/g-min) dt in s.
     GHatAboveGMin,
+    /// The cart stays within its soft limit (`limits.cart-position-m`): a candidate whose
+    /// cart needs the guard fails (excess: the time beyond it, s). The track's end itself
+    /// ends the run, which then did not complete.
+    CartWithinSoftLimit,
 }
 
 impl Constraint {
     /// Every constraint, in the order the failures are listed.
-    pub const ALL: [Constraint; 5] = [
+    pub const ALL: [Constraint; 6] = [
         Constraint::Completes,
         Constraint::TotalVariation,
         Constraint::PowerAbove50Hz,
         Constraint::NoLateSaturation,
         Constraint::GHatAboveGMin,
+        Constraint::CartWithinSoftLimit,
     ];
 
     /// In a few words.
@@ -1296,6 +1313,7 @@ impl Constraint {
             Constraint::PowerAbove50Hz => "u's power above 50 Hz below the limit",
             Constraint::NoLateSaturation => "u never saturated after the start",
             Constraint::GHatAboveGMin => "the raw ĝ at or above g-min",
+            Constraint::CartWithinSoftLimit => "the cart within its soft limit",
         }
     }
 
@@ -1351,6 +1369,9 @@ impl Constraint {
                     score.g_hat_shortfall_s.max(floor)
                 }
             }
+            Constraint::CartWithinSoftLimit => {
+                score.cart_soft_limit_ticks as f64 * config.period_s()
+            }
         }
     }
 
@@ -1363,6 +1384,7 @@ impl Constraint {
             Constraint::PowerAbove50Hz => score.u_power_share_above_50hz,
             Constraint::NoLateSaturation => score.saturated_ticks_after_0_5s as f64,
             Constraint::GHatAboveGMin => score.min_g_hat,
+            Constraint::CartWithinSoftLimit => score.cart_soft_limit_ticks as f64,
         }
     }
 
@@ -1379,6 +1401,10 @@ impl Constraint {
             Constraint::PowerAbove50Hz => format!("below {MAX_POWER_SHARE_ABOVE_50HZ:e}"),
             Constraint::NoLateSaturation => "0".into(),
             Constraint::GHatAboveGMin => format!("g-min = {}", config.controller.afsmc.g_min),
+            Constraint::CartWithinSoftLimit => format!(
+                "0 ticks beyond limits.cart-position-m = {} m",
+                config.limits.cart_position_m
+            ),
         }
     }
 
@@ -1431,6 +1457,10 @@ impl Constraint {
                 "{name}: the raw ĝ went down to {:.3e}, below g-min = {}: only the projection held it up",
                 score.min_g_hat, config.controller.afsmc.g_min
             ),
+            Constraint::CartWithinSoftLimit => format!(
+                "{name}: the cart was beyond its soft limit (limits.cart-position-m = {} m) for {} ticks",
+                config.limits.cart_position_m, score.cart_soft_limit_ticks
+            ),
         })
     }
 
@@ -1453,6 +1483,12 @@ impl Constraint {
             }
             Constraint::NoLateSaturation => r.push(
                 "a larger controller.afsmc.u-max, up to what the actuator can give (plant.actuator-u-max)".into(),
+            ),
+            Constraint::CartWithinSoftLimit => r.push(
+                "other gains of the cart's outer loop ([controller.cart] position-gain, \
+                 velocity-gain, filter-rad-s), or a profile whose inner loop tracks the \
+                 reference more closely"
+                    .into(),
             ),
             Constraint::GHatAboveGMin => {
                 if unsearched(Parameter::ThetaInit) {
@@ -1480,7 +1516,8 @@ fn accepted_scenario_bound(config: &Config) -> f64 {
 }
 
 /// B of the constraints' price: above the cost of any candidate that meets every
-/// constraint in up to every scenario (eight times the most such a run can cost).
+/// constraint in up to every scenario (as many times the most such a run can cost as
+/// there are scenarios).
 pub fn violation_unit(config: &Config) -> f64 {
     (accepted_scenario_bound(config) * Scenario::ALL.len() as f64).ceil()
 }
@@ -2233,12 +2270,13 @@ mod tests {
             score.cost >= Constraint::Completes.weight() * unit,
             "{score:?}"
         );
-        // The most a run meeting every constraint costs, in each of the 8 scenarios: it
+        // The most a run meeting every constraint costs, in each of the scenarios: it
         // stays within ±π/3 for 10 s (ITSE < 50·(π/3 + 0.1)²), its total variation term
         // is below 1 and its power term below 10·log10(1 + 1e-6/1e-7).
         let worst_itse = 50.0 * (std::f64::consts::FRAC_PI_3 + 0.1_f64).powi(2);
         let worst_accepted = worst_itse / ITSE_SCALE + 1.0 + 10.0 * 11f64.log10();
-        assert!(8.0 * worst_accepted <= unit, "{unit}");
-        assert!(8.0 * worst_accepted > unit - 1.0, "{unit}");
+        let scenarios = Scenario::ALL.len() as f64;
+        assert!(scenarios * worst_accepted <= unit, "{unit}");
+        assert!(scenarios * worst_accepted > unit - 1.0, "{unit}");
     }
 }

@@ -66,7 +66,8 @@ fn run_folder(name: &str, kind: ControllerKind, seconds: f64) -> PathBuf {
             "tracking.png",
             "control.png",
             "estimates.png",
-            "sliding.png"
+            "sliding.png",
+            "cart.png"
         ]
     );
     assert!(written.recording.is_some() && written.report_md.is_some());
@@ -81,6 +82,7 @@ fn a_run_writes_its_figures_recording_and_readable_report() {
         "control.png",
         "estimates.png",
         "sliding.png",
+        "cart.png",
     ] {
         assert_png(&out.join(f), 20_000);
     }
@@ -89,6 +91,7 @@ fn a_run_writes_its_figures_recording_and_readable_report() {
         "# Run report — profile liu · controller afsmc · scenario nominal · inprocess",
         "![tracking](tracking.png)",
         "![estimates](estimates.png)",
+        "![cart](cart.png)",
         "| ITSE ∫t·e² dt (rad²·s²) |",
         "| AFSMC (paper) | 4.5870e-4 |",
         "[`recording.mcap`](recording.mcap)",

@@ -443,6 +443,7 @@ fn worst_accepted(config: &Config, scenario: Scenario) -> tune::ScenarioScore {
         min_g_hat: config.controller.afsmc.g_min,
         g_hat_shortfall_s: 0.0,
         projection_ticks: 0,
+        cart_soft_limit_ticks: 0,
         completed: 1.0,
         diverged: None,
         cost: 0.0,
@@ -475,6 +476,7 @@ fn just_broken(
             s.min_g_hat = config.controller.afsmc.g_min * (1.0 - 1e-9);
             s.g_hat_shortfall_s = 1e-12;
         }
+        C::CartWithinSoftLimit => s.cart_soft_limit_ticks = 1,
     }
     s
 }
