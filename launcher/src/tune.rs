@@ -1503,12 +1503,23 @@ impl Constraint {
     }
 }
 
-/// Above c_s of any run that meets every constraint: it stays within
-/// `limits.fallen-angle-rad` for its 10 s, so |e| ≤ fallen angle + |amplitude| and
-/// ITSE(10 s) ≤ 50·(that)²; its total variation term is below 1, its power term below
+/// The largest angle amplitude a scenario preset sets (`paper-track`, `rig-track`): the
+/// presets on a track set the reference, so a scenario's amplitude may not be the
+/// configuration's.
+const PRESET_AMPLITUDE_MAX_RAD: f64 = 0.1;
+
+/// Above c_s of any run that meets every constraint, in any scenario of `config`: it
+/// stays within `limits.fallen-angle-rad` for its 10 s, so |e| ≤ fallen angle +
+/// |amplitude| (the configuration's, or a preset's, whichever is larger) and ITSE(10 s)
+/// ≤ 50·(that)²; its total variation term is below 1, its power term below
 /// 10·log10(11), and it has no saturated tick.
 fn accepted_scenario_bound(config: &Config) -> f64 {
-    let e_max = config.limits.fallen_angle_rad.abs() + config.reference.amplitude_rad.abs();
+    let amplitude = config
+        .reference
+        .amplitude_rad
+        .abs()
+        .max(PRESET_AMPLITUDE_MAX_RAD);
+    let e_max = config.limits.fallen_angle_rad.abs() + amplitude;
     let itse_max = 50.0 * e_max * e_max;
     itse_max / ITSE_SCALE
         + 1.0

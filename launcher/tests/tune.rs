@@ -498,10 +498,10 @@ fn evaluation(config: &Config, scores: Vec<tune::ScenarioScore>) -> tune::Evalua
     }
 }
 
-/// Issue 33: the cost prices every constraint that the acceptance checks. In all eight
+/// Issue 33: the cost prices every constraint that the acceptance checks. In all twelve
 /// scenarios, the candidate that meets every constraint by the least margin costs less
-/// than one that is perfect in seven of them and breaks one constraint, by the least
-/// amount, in the eighth; and one that diverged costs more than one that breaks every
+/// than one that is perfect in eleven of them and breaks one constraint, by the least
+/// amount, in the twelfth; and one that diverged costs more than one that breaks every
 /// other constraint in every scenario.
 #[test]
 fn a_candidate_that_breaks_any_constraint_costs_more_than_any_that_meets_them_all() {
@@ -571,8 +571,9 @@ fn a_candidate_that_breaks_any_constraint_costs_more_than_any_that_meets_them_al
             checked += 1;
         }
     }
-    // Five constraints in eight scenarios, the power share in five of them.
-    assert_eq!(checked, 4 * 8 + 5);
+    // Six constraints in twelve scenarios, the power share in the nine where u should be
+    // smooth.
+    assert_eq!(checked, 5 * 12 + 9);
 
     // Diverged, just: worse than breaking every other constraint everywhere, a lot.
     let everything_else = evaluation(
