@@ -75,11 +75,11 @@ struct StateMessage {
     xd: f64,
     /// Tracking error xd − x1 (rad).
     e: f64,
-    /// The cart's true position on its track (m); null from a plant without a cart.
-    #[schemars(required)]
+    /// The cart's true position on its track (m); absent from a plant without a cart.
+    #[serde(skip_serializing_if = "Option::is_none")]
     x3: Option<f64>,
-    /// The cart's true velocity (m/s); null from a plant without a cart.
-    #[schemars(required)]
+    /// The cart's true velocity (m/s); absent from a plant without a cart.
+    #[serde(skip_serializing_if = "Option::is_none")]
     x4: Option<f64>,
 }
 
@@ -125,8 +125,8 @@ struct TelemetryMessage {
     /// The switching term ĥ (rad/s²).
     #[schemars(required)]
     h_hat: Option<f64>,
-    /// The cart's target x3d (m); null where no outer loop set one.
-    #[schemars(required)]
+    /// The cart's target x3d (m); absent where no outer loop set one.
+    #[serde(skip_serializing_if = "Option::is_none")]
     x3d: Option<f64>,
     /// The plant's true f (rad/s²).
     f: f64,
