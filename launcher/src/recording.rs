@@ -717,12 +717,22 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// Every field is required but the cart's, which a message leaves out where there is
+    /// no cart or no target.
     #[test]
     fn schemas_require_every_field_they_describe() {
+        const CART: [&str; 3] = ["x3", "x4", "x3d"];
         for (name, schema) in schemas() {
             let props = schema["properties"].as_object().unwrap();
             let required = schema["required"].as_array().unwrap();
-            assert_eq!(props.len(), required.len(), "{name}");
+            let optional = props.keys().filter(|k| CART.contains(&k.as_str())).count();
+            assert_eq!(props.len(), required.len() + optional, "{name}");
+            assert!(
+                required
+                    .iter()
+                    .all(|r| !CART.contains(&r.as_str().unwrap())),
+                "{name}"
+            );
         }
     }
 }
