@@ -12,7 +12,7 @@ use integration_tests::{bin, instance, scratch, Guard};
 const HEADER: &str = "epoch,k,t,x1,x2,xd,e,s,u,u_applied,f_hat,g_hat,h_hat,f,g,flags,x3,x4,x3d";
 
 /// The rows of a telemetry.csv cut anywhere: every whole line after the header, checked
-/// to have 16 fields and consecutive k; a last line without its newline is left out.
+/// to have 19 fields and consecutive k; a last line without its newline is left out.
 fn whole_rows(path: &Path) -> Vec<u64> {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines: Vec<&str> = text.split_inclusive('\n').collect();
@@ -24,7 +24,7 @@ fn whole_rows(path: &Path) -> Vec<u64> {
         .iter()
         .map(|line| {
             let fields: Vec<&str> = line.trim_end().split(',').collect();
-            assert_eq!(fields.len(), 16, "a whole row has 16 fields: {line:?}");
+            assert_eq!(fields.len(), 19, "a whole row has 19 fields: {line:?}");
             for f in [2, 3, 4, 9, 13, 14] {
                 let _: f64 = fields[f].parse().expect("a number");
             }
