@@ -929,12 +929,11 @@ fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
         .ended(&ending)
         .with_operator(&end.operator, end.estop_ticks, config_at_end);
     report.cart = end.cart;
-    let report = report.ended_by_track();
+    let mut report = report.ended_by_track();
     let track_end = report
         .cart
         .track_end_tick
         .filter(|_| report.ended_by == "track-end");
-    let mut report = report;
     report.complete = end.failure.is_none();
     report.recorded_ticks = end.rows;
     report.ticks = end.rows;
